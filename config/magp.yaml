@@ -1,0 +1,27 @@
+# magp_node defaults (every parameter, with its default value). Use with
+#   ros2 run magp_ros magp_node --ros-args --params-file config/magp.yaml
+#   magp_replay INPUT -o OUTPUT --params-file config/magp.yaml
+# Descriptions: README "Parameters", or `ros2 param describe /magp_node <name>`.
+/**:
+  ros__parameters:
+    cameras: [camera]             # camera namespaces, in output order
+    image_topic: image_raw        # relative to each camera namespace
+    camera_info_topic: camera_info
+    depth_topic: depth/image_raw  # 16UC1 mm or 32FC1 m, registered to the colour image
+    use_depth: true
+    use_camera_info: true
+    pose_topic: ""                # e.g. pose (geometry_msgs/PoseStamped); "" = off
+    world_frame: world
+    slop: 0.03                    # s
+    min_frame_period: 0.0         # s; 0 = wait for the next frame to close a set
+    max_rate: 0.0                 # Hz; 0 = as fast as the model runs
+    # resolution: [W, H]          # model input size; not set = the model's default
+    weights: ""                   # "" = shipped weights
+    device: cpu
+    num_threads: 0                # 0 = torch's default
+    publish_tokens: true
+    output_reliability: reliable  # reliable | best_effort
+    # Camera optical frame in world_frame, x y z qx qy qz qw (m), one per camera; not set =
+    # predicted by the model.
+    # extrinsics:
+    #   camera: [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]

@@ -1,0 +1,436 @@
+"""The parameters of magp_node, declared in one place.
+
+`SPECS` lists every parameter (name, type, default, description). The node declares them
+with rclpy ParameterDescriptors (`declare_parameters`); the bag replay reads the same names
+from a ROS 2 params file (`load_params_file`). Both give a frozen `Params`, so a YAML file
+means exactly the same thing live and offline.
+
+``extrinsics.<camera>`` are per camera, so their names depend on ``cameras``: they are
+declared after ``cameras`` has been read.
+"""
+
+from dataclasses import dataclass, field
+import math
+import types
+
+import numpy as np
+
+__all__ = [
+    'EXTRINSICS_PREFIX',
+    'NODE_NAME',
+    'Params',
+    'ParamSpec',
+    'SPECS',
+    'declare_parameters',
+    'load_params_file',
+    'pose7_to_matrix',
+]
+
+NODE_NAME = 'magp_node'
+EXTRINSICS_PREFIX = 'extrinsics.'
+RELIABILITIES = ('reliable', 'best_effort')
+# Per-camera input kinds and the parameter naming each one's topic.
+TOPIC_PARAMS = {
+    'image': 'image_topic',
+    'camera_info': 'camera_info_topic',
+    'depth': 'depth_topic',
+    'pose': 'pose_topic',
+}
+# ROS-wide parameters a params file may carry for any node; not ours, not an error.
+_ROS_PARAMS = ('use_sim_time', 'start_type_description_service')
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter. ``default`` None means optional with no value (not set)."""
+
+    name: str
+    type: str  # 'bool', 'integer', 'double', 'string', 'string[]', 'integer[]', 'double[]'
+    default: object
+    description: str
+    constraints: str = ''
+
+
+SPECS = (
+    ParamSpec('cameras', 'string[]', ['camera'],
+              'Camera namespaces, in output order (views of the model, poses, token rows).'),
+    ParamSpec('image_topic', 'string', 'image_raw',
+              'sensor_msgs/Image topic, relative to each camera namespace.'),
+    ParamSpec('camera_info_topic', 'string', 'camera_info',
+              'sensor_msgs/CameraInfo topic, relative to each camera namespace.'),
+    ParamSpec('depth_topic', 'string', 'depth/image_raw',
+              'Depth sensor_msgs/Image (16UC1 mm or 32FC1 m, registered to the colour image), '
+              'relative to each camera namespace.'),
+    ParamSpec('use_depth', 'bool', True,
+              'Subscribe to depth; a camera that sends none gets the model\'s depth '
+              'placeholder.'),
+    ParamSpec('use_camera_info', 'bool', True,
+              'Subscribe to camera info; a camera that sends none gets predicted intrinsics.'),
+    ParamSpec('pose_topic', 'string', '',
+              'geometry_msgs/PoseStamped of the camera optical frame in world_frame, relative '
+              'to each camera namespace, for moving cameras; empty = off. Overrides '
+              'extrinsics.<camera> while it is fresh (within slop).'),
+    ParamSpec('world_frame', 'string', 'world',
+              'Frame of extrinsics, poses and the fused cloud. When no camera pose is known '
+              'the outputs are in the first camera\'s optical frame and say so in frame_id.'),
+    ParamSpec('slop', 'double', 0.03,
+              'Approximate-time synchronisation: largest stamp span of one set (s); camera '
+              'info, depth and poses are matched by nearest stamp within it.',
+              '>= 0'),
+    ParamSpec('min_frame_period', 'double', 0.0,
+              'Lower bound on the time between two frames of one camera (s), as '
+              'message_filters\' inter-message lower bound. 0 = a set is emitted when the next '
+              'frame proves it is the best match (one frame of latency); set a bit under the '
+              'cameras\' frame period to emit sets as soon as they are complete.',
+              '>= 0'),
+    ParamSpec('max_rate', 'double', 0.0,
+              'Most output sets per second (Hz); 0 = as fast as the model runs.', '>= 0'),
+    ParamSpec('resolution', 'integer[]', None,
+              'Model input size [width, height] in pixels (multiples of the patch size); '
+              'not set = the model\'s default.'),
+    ParamSpec('weights', 'string', '',
+              'Path to a .safetensors weights file; empty = the shipped weights.'),
+    ParamSpec('device', 'string', 'cpu', 'Torch device: cpu, or cuda[:N] when torch has it.'),
+    ParamSpec('num_threads', 'integer', 0, 'Torch intra-op threads; 0 = torch\'s default.',
+              '>= 0'),
+    ParamSpec('publish_tokens', 'bool', True, 'Publish magp/tokens (geometry tokens).'),
+    ParamSpec('output_reliability', 'string', 'reliable',
+              'QoS reliability of the outputs: reliable or best_effort.',
+              'reliable | best_effort'),
+)
+
+_SPEC_BY_NAME = {s.name: s for s in SPECS}
+EXTRINSICS_DESCRIPTION = (
+    'Pose of this camera\'s optical frame (x right, y down, z forward) in world_frame: '
+    '[x, y, z, qx, qy, qz, qw] in metres; not set = unknown (predicted).')
+
+
+def pose7_to_matrix(values):
+    """[x y z qx qy qz qw] -> 4x4 float64 camera-to-world; the quaternion is normalised."""
+    x, y, z, qx, qy, qz, qw = (float(v) for v in values)
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
+    T = np.eye(4)
+    T[:3, :3] = [
+        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+        [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+        [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
+    ]
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def join_topic(namespace, name):
+    """``camera`` + ``image_raw`` -> ``camera/image_raw`` (relative stays relative)."""
+    namespace = namespace.rstrip('/')
+    name = name.strip('/')
+    if not namespace:
+        return name
+    return f'{namespace}/{name}'
+
+
+@dataclass(frozen=True)
+class Params:
+    """Validated magp_node parameters. Build with `from_dict`, `declare_parameters` or
+    `load_params_file`; see `SPECS` for the meaning of each field."""
+
+    cameras: tuple = ('camera',)
+    image_topic: str = 'image_raw'
+    camera_info_topic: str = 'camera_info'
+    depth_topic: str = 'depth/image_raw'
+    use_depth: bool = True
+    use_camera_info: bool = True
+    pose_topic: str = ''
+    world_frame: str = 'world'
+    slop: float = 0.03
+    min_frame_period: float = 0.0
+    max_rate: float = 0.0
+    resolution: tuple = None
+    weights: str = ''
+    device: str = 'cpu'
+    num_threads: int = 0
+    publish_tokens: bool = True
+    output_reliability: str = 'reliable'
+    # camera -> (x, y, z, qx, qy, qz, qw); read only.
+    extrinsics: types.MappingProxyType = field(
+        default_factory=lambda: types.MappingProxyType({}))
+    # Names in the source that are not magp_node parameters (reported, not fatal).
+    ignored: tuple = ()
+
+    @classmethod
+    def from_dict(cls, values, ignored=()):
+        """Validate flat ``name -> value`` (``extrinsics.<camera>`` included).
+
+        Missing names take their defaults. Raises ValueError naming the parameter for a bad
+        value or an unknown name.
+        """
+        values = dict(values)
+        extr = {}
+        for name in [n for n in values if n.startswith(EXTRINSICS_PREFIX)]:
+            extr[name[len(EXTRINSICS_PREFIX):]] = values.pop(name)
+        unknown = sorted(set(values) - set(_SPEC_BY_NAME))
+        if unknown:
+            raise ValueError(f'unknown magp_node parameter(s) {unknown}; known: '
+                             f'{sorted(_SPEC_BY_NAME)} and {EXTRINSICS_PREFIX}<camera>')
+        kw = {}
+        for spec in SPECS:
+            value = values.get(spec.name, spec.default)
+            kw[spec.name] = _coerce(spec, value)
+
+        cameras = tuple(kw['cameras'])
+        if not cameras:
+            raise ValueError('parameter cameras: needs at least one camera namespace')
+        for cam in cameras:
+            if not cam or cam.strip() != cam or not cam.strip('/'):
+                raise ValueError(f'parameter cameras: {cam!r} is not a usable namespace')
+        if len(set(cameras)) != len(cameras):
+            raise ValueError(f'parameter cameras: names must be unique, got {list(cameras)}')
+        kw['cameras'] = cameras
+        if not kw['image_topic'].strip('/'):
+            raise ValueError('parameter image_topic: must not be empty')
+        for name in ('slop', 'min_frame_period', 'max_rate'):
+            if not (math.isfinite(kw[name]) and kw[name] >= 0):
+                raise ValueError(f'parameter {name}: must be a finite number >= 0, got '
+                                 f'{kw[name]}')
+        if kw['num_threads'] < 0:
+            raise ValueError(f'parameter num_threads: must be >= 0, got {kw["num_threads"]}')
+        if kw['output_reliability'] not in RELIABILITIES:
+            raise ValueError(f'parameter output_reliability: must be one of {RELIABILITIES}, '
+                             f'got {kw["output_reliability"]!r}')
+        if not (kw['device'] == 'cpu' or kw['device'].startswith('cuda')):
+            raise ValueError(f"parameter device: must be 'cpu' or 'cuda[:N]', got "
+                             f"{kw['device']!r}")
+        res = kw['resolution']
+        if res is not None:
+            res = tuple(res)
+            if len(res) == 0:
+                res = None
+            elif len(res) != 2 or min(res) <= 0:
+                raise ValueError(f'parameter resolution: must be [width, height] with positive '
+                                 f'integers, got {list(res)}')
+        kw['resolution'] = res
+        if not kw['world_frame']:
+            raise ValueError('parameter world_frame: must not be empty')
+
+        checked = {}
+        for cam, value in extr.items():
+            if cam not in cameras:
+                raise ValueError(f'parameter {EXTRINSICS_PREFIX}{cam}: {cam!r} is not in '
+                                 f'cameras {list(cameras)}')
+            if value is None:
+                continue
+            checked[cam] = _check_pose7(f'{EXTRINSICS_PREFIX}{cam}', value)
+        kw['extrinsics'] = types.MappingProxyType(checked)
+        return cls(ignored=tuple(ignored), **kw)
+
+    # -- derived values -----------------------------------------------------------------------
+
+    @property
+    def slop_ns(self):
+        return int(round(self.slop * 1e9))
+
+    @property
+    def min_frame_period_ns(self):
+        return int(round(self.min_frame_period * 1e9))
+
+    def topic(self, camera, kind):
+        """Relative input topic of ``camera`` for kind image|camera_info|depth|pose."""
+        return join_topic(camera, getattr(self, TOPIC_PARAMS[kind]))
+
+    def input_kinds(self):
+        """The input kinds the node subscribes to for every camera."""
+        kinds = ['image']
+        if self.use_camera_info:
+            kinds.append('camera_info')
+        if self.use_depth:
+            kinds.append('depth')
+        if self.pose_topic:
+            kinds.append('pose')
+        return kinds
+
+    def cam_to_world(self, camera):
+        """4x4 float64 from ``extrinsics.<camera>``, or None when not given."""
+        pose = self.extrinsics.get(camera)
+        return None if pose is None else pose7_to_matrix(pose)
+
+    def to_dict(self):
+        """Flat ``name -> value`` (YAML/rclpy types), the inverse of `from_dict`."""
+        out = {}
+        for spec in SPECS:
+            value = getattr(self, spec.name)
+            if isinstance(value, tuple):
+                value = list(value)
+            if value is not None:
+                out[spec.name] = value
+        for cam, pose in self.extrinsics.items():
+            out[EXTRINSICS_PREFIX + cam] = list(pose)
+        return out
+
+
+def _coerce(spec, value):
+    """Check ``value`` against the spec's type; ints are accepted for doubles."""
+    if value is None:
+        if spec.default is None:
+            return None
+        raise ValueError(f'parameter {spec.name}: needs a value of type {spec.type}')
+    base = spec.type.rstrip('[]')
+    if spec.type.endswith('[]'):
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__'):
+            raise ValueError(f'parameter {spec.name}: expected a list ({spec.type}), got '
+                             f'{value!r}')
+        return [_coerce_scalar(spec, base, v) for v in value]
+    return _coerce_scalar(spec, base, value)
+
+
+def _coerce_scalar(spec, base, v):
+    if isinstance(v, np.generic):
+        v = v.item()
+    ok = {
+        'bool': isinstance(v, bool),
+        'integer': isinstance(v, int) and not isinstance(v, bool),
+        'double': isinstance(v, (int, float)) and not isinstance(v, bool),
+        'string': isinstance(v, str),
+    }[base]
+    if not ok:
+        raise ValueError(f'parameter {spec.name}: expected {spec.type}, got {v!r}')
+    return float(v) if base == 'double' else v
+
+
+def _check_pose7(name, value):
+    try:
+        vals = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f'parameter {name}: expected 7 numbers [x, y, z, qx, qy, qz, qw], '
+                         f'got {value!r}') from None
+    if len(vals) != 7:
+        raise ValueError(f'parameter {name}: expected 7 numbers [x, y, z, qx, qy, qz, qw], '
+                         f'got {len(vals)}')
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError(f'parameter {name}: values must be finite, got {list(vals)}')
+    if math.sqrt(sum(q * q for q in vals[3:])) < 1e-6:
+        raise ValueError(f'parameter {name}: quaternion (qx qy qz qw) is zero')
+    return vals
+
+
+# -- rclpy ------------------------------------------------------------------------------------
+
+def _rclpy_type(type_name):
+    from rcl_interfaces.msg import ParameterType
+    return {
+        'bool': ParameterType.PARAMETER_BOOL,
+        'integer': ParameterType.PARAMETER_INTEGER,
+        'double': ParameterType.PARAMETER_DOUBLE,
+        'string': ParameterType.PARAMETER_STRING,
+        'string[]': ParameterType.PARAMETER_STRING_ARRAY,
+        'integer[]': ParameterType.PARAMETER_INTEGER_ARRAY,
+        'double[]': ParameterType.PARAMETER_DOUBLE_ARRAY,
+    }[type_name]
+
+
+def _declare(node, name, type_name, default, description, constraints=''):
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.parameter import Parameter
+    descriptor = ParameterDescriptor(
+        name=name, description=description, additional_constraints=constraints,
+        read_only=True)
+    if type_name.startswith('double'):
+        # Doubles accept integers in a params file (slop: 1, extrinsics: [0, 0, 1, ...]), as
+        # load_params_file does; Params.from_dict checks the type.
+        descriptor.dynamic_typing = True
+        value = default
+    elif default is None:
+        value = {'integer[]': Parameter.Type.INTEGER_ARRAY}[type_name]
+    else:
+        value = default
+    return node.declare_parameter(name, value, descriptor).value
+
+
+def declare_parameters(node):
+    """Declare every parameter on ``node`` (read-only, with descriptors); return `Params`.
+
+    Raises ValueError naming the parameter when a value is invalid.
+    """
+    from rclpy.exceptions import InvalidParameterTypeException
+    values = {}
+    try:
+        for spec in SPECS:
+            values[spec.name] = _declare(node, spec.name, spec.type, spec.default,
+                                         spec.description, spec.constraints)
+        cameras = _coerce(_SPEC_BY_NAME['cameras'], values['cameras'])
+        for cam in cameras:
+            name = EXTRINSICS_PREFIX + cam
+            values[name] = _declare(node, name, 'double[]', None, EXTRINSICS_DESCRIPTION,
+                                    '7 numbers: x y z qx qy qz qw')
+    except InvalidParameterTypeException as exc:
+        raise ValueError(f'parameter {exc.parameter.name}: {exc}') from None
+    # Overrides of extrinsics for cameras not listed would be silently unused: refuse them.
+    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    for name in overrides:
+        if name.startswith(EXTRINSICS_PREFIX) and name not in values:
+            values[name] = None
+    return Params.from_dict({k: (_plain(v) if v is not None else None)
+                             for k, v in values.items()})
+
+
+def _plain(value):
+    # rclpy hands arrays back as array.array / numpy; make them plain lists.
+    if isinstance(value, (str, bytes, bool, int, float)):
+        return value
+    return list(value)
+
+
+# -- params files -----------------------------------------------------------------------------
+
+def load_params_file(path, node_name=NODE_NAME, namespace=''):
+    """Read a ROS 2 params file (``--ros-args --params-file``) into `Params`.
+
+    Sections that apply to the node are merged in the order ROS applies them: ``/**`` first,
+    then ``/**/<node>``, ``<node>``, ``/<node>`` and ``<namespace>/<node>``. Nested dicts
+    under ``ros__parameters`` are flattened with dots, as rclpy does.
+    """
+    import yaml
+    with open(path) as f:
+        try:
+            doc = yaml.safe_load(f)
+        except yaml.YAMLError as exc:
+            raise ValueError(f'{path}: not valid YAML: {exc}') from None
+    return params_from_yaml_dict(doc, node_name, namespace, source=str(path))
+
+
+def params_from_yaml_dict(doc, node_name=NODE_NAME, namespace='', source='params'):
+    if not isinstance(doc, dict):
+        raise ValueError(f'{source}: expected a mapping of node names to ros__parameters')
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    keys = ['/**', f'/**/{node_name}', node_name, f'/{node_name}']
+    if ns:
+        keys += [f'{ns}/{node_name}', f'{ns[1:]}/{node_name}']
+    flat = {}
+    found = False
+    for key in keys:
+        section = doc.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, dict) or 'ros__parameters' not in section:
+            raise ValueError(f'{source}: section {key!r} has no ros__parameters')
+        found = True
+        _flatten(section['ros__parameters'] or {}, '', flat)
+    if not found:
+        raise ValueError(f'{source}: no section for {node_name!r} (expected one of {keys})')
+    ours, ignored = {}, []
+    for name, value in flat.items():
+        if name in _SPEC_BY_NAME or name.startswith(EXTRINSICS_PREFIX):
+            ours[name] = value
+        elif name in _ROS_PARAMS or name.startswith('qos_overrides.'):
+            continue
+        else:
+            ignored.append(name)
+    return Params.from_dict(ours, ignored=sorted(ignored))
+
+
+def _flatten(d, prefix, out):
+    for k, v in d.items():
+        name = f'{prefix}{k}'
+        if isinstance(v, dict):
+            _flatten(v, name + '.', out)
+        else:
+            out[name] = v
