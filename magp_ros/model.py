@@ -1,0 +1,515 @@
+"""MAGP: Metric-Aware Geometry Perception, sized for a 2-core CPU.
+
+One transformer takes V views and, per view and when available, intrinsics K, a camera-to-world
+pose and a depth map; it returns metric depth (+ confidence), intrinsics, poses and the geometry
+tokens. Layout follows VGGT (aggregator + heads) and nanoGPT (one readable file).
+
+Shapes: B batch, V views, H x W model input (multiples of `patch`), N = (H/p)*(W/p) patch
+tokens per view, T = 1 + N tokens per view (camera token first), C = `dim`.
+
+Metric scale. Translations and depths enter divided by a scale s. With no metric evidence
+s = mu = 10 m (the method's fixed, scene-independent constant). With metric evidence the model
+also divides by a scale measured from those inputs (median given depth, else the posed rig's
+mean baseline) and multiplies it back at the end, so f(I, K, R, a*t, a*D) = a * f(I, K, R, t, D)
+holds exactly (up to float rounding), not only inside the range MSEA training covered. A learned
+"scale mode" embedding tells the network which unit it is working in.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+MU = 10.0  # metres; the method's fixed normaliser for translations and depths
+
+SCALE_MU, SCALE_DEPTH, SCALE_BASELINE = 0, 1, 2
+
+
+@dataclass
+class MAGPConfig:
+    patch: int = 16
+    dim: int = 128
+    heads: int = 4
+    frame_blocks: int = 2        # early blocks: attention within each view only
+    alternating_blocks: int = 6  # then cross-view / within-view alternating
+    mlp_ratio: float = 3.0
+    mu: float = MU
+    sweep_planes: int = 40       # plane-sweep depth hypotheses (log-spaced, in units of s)
+    sweep_near: float = 0.2
+    sweep_far: float = 40.0
+    sweep_stride: int = 2        # plane sweep runs at 1/stride of the model input
+    head_dim: int = 48           # DPT head width
+    min_baseline: float = 1e-3   # metres; a smaller rig baseline carries no scale
+
+    def to_dict(self):
+        return asdict(self)
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+def rotation_6d_to_matrix(x):
+    """(..., 6) -> (..., 3, 3), Gram-Schmidt on two columns (Zhou et al. 2019)."""
+    a, b = x[..., :3], x[..., 3:]
+    c1 = F.normalize(a, dim=-1)
+    c2 = F.normalize(b - (c1 * b).sum(-1, keepdim=True) * c1, dim=-1)
+    c3 = torch.cross(c1, c2, dim=-1)
+    return torch.stack([c1, c2, c3], dim=-1)
+
+
+def pixel_grid(h, w, stride, device):
+    """Pixel-centre coordinates (u, v) in model-input pixels of an (h, w) grid subsampled by
+    `stride`: returns (h, w, 2)."""
+    v = (torch.arange(h, device=device, dtype=torch.float32) + 0.5) * stride - 0.5
+    u = (torch.arange(w, device=device, dtype=torch.float32) + 0.5) * stride - 0.5
+    vv, uu = torch.meshgrid(v, u, indexing="ij")
+    return torch.stack([uu, vv], dim=-1)
+
+
+def sincos_2d(h, w, dim, device):
+    """Resolution-agnostic 2D sin-cos position embedding on [0,1]^2: (h*w, dim)."""
+    y, x = torch.meshgrid(torch.linspace(0, 1, h, device=device), torch.linspace(0, 1, w, device=device), indexing="ij")
+    n = dim // 4
+    freq = torch.exp(torch.arange(n, device=device) * (-math.log(100.0) / max(n - 1, 1))) * math.pi * 8
+    px = x.reshape(-1, 1) * freq
+    py = y.reshape(-1, 1) * freq
+    return torch.cat([px.sin(), px.cos(), py.sin(), py.cos()], dim=1)
+
+
+def masked_median(x, mask):
+    """Median of x[mask] per batch row: x, mask (B, ...) -> (B,), NaN where mask is empty."""
+    b = x.shape[0]
+    x = x.reshape(b, -1)
+    mask = mask.reshape(b, -1)
+    out = torch.full((b,), float("nan"), dtype=x.dtype, device=x.device)
+    for i in range(b):
+        vals = x[i][mask[i]]
+        if vals.numel():
+            out[i] = vals.median()
+    return out
+
+
+def metric_scale(cam_to_world, pose_mask, depth, depth_mask, cfg):
+    """The unit s (metres) each sample is processed in, and which evidence set it.
+
+    depth given anywhere -> median valid depth; else >= 2 posed views with a real baseline ->
+    mean distance of the posed centres from the reference view; else mu. Returns s (B,),
+    mode (B,) long and the reference view index (B,) long (first posed view, else 0).
+    """
+    b, v = pose_mask.shape
+    ref = torch.where(pose_mask.any(1), pose_mask.float().argmax(1), torch.zeros_like(pose_mask[:, 0], dtype=torch.long))
+    s = torch.full((b,), cfg.mu, device=depth.device)
+    mode = torch.full((b,), SCALE_MU, dtype=torch.long, device=depth.device)
+
+    centres = cam_to_world[:, :, :3, 3]                                        # (B,V,3)
+    c_ref = centres[torch.arange(b), ref]                                      # (B,3)
+    dist = (centres - c_ref[:, None]).norm(dim=-1)                             # (B,V)
+    others = pose_mask.clone()
+    others[torch.arange(b), ref] = False
+    n_others = others.sum(1)
+    baseline = (dist * others).sum(1) / n_others.clamp(min=1)
+    has_base = (n_others >= 1) & (baseline > cfg.min_baseline)
+    s = torch.where(has_base, baseline, s)
+    mode = torch.where(has_base, torch.full_like(mode, SCALE_BASELINE), mode)
+
+    med = masked_median(depth, depth_mask)
+    has_depth = ~torch.isnan(med)
+    s = torch.where(has_depth, torch.nan_to_num(med, nan=1.0), s)
+    mode = torch.where(has_depth, torch.full_like(mode, SCALE_DEPTH), mode)
+    return s, mode, ref
+
+
+def relative_poses(cam_to_world, ref):
+    """Poses in the reference view's camera frame: (B,V,4,4)."""
+    b = cam_to_world.shape[0]
+    T_ref = cam_to_world[torch.arange(b), ref]                                 # (B,4,4)
+    return torch.linalg.inv(T_ref)[:, None] @ cam_to_world
+
+
+def fill_depth(logd, mask, levels=6):
+    """Fill missing log-depth by normalised convolution over a pyramid: each pixel takes the
+    finest level with support. logd, mask (B,1,H,W) -> filled (B,1,H,W), level (B,1,H,W) in
+    [0,1] (0 = measured, 1 = coarsest fill), a cheap 'how far is the evidence' cue."""
+    out = torch.where(mask, logd, torch.zeros_like(logd))
+    found = mask.clone()
+    level = torch.zeros_like(logd)
+    m = mask.float()
+    num, den = logd * m, m
+    h, w = logd.shape[-2:]
+    for k in range(1, levels + 1):
+        f = 2 ** k
+        if h // f < 1 or w // f < 1:
+            break
+        n = F.avg_pool2d(num, f, f, ceil_mode=True)
+        d = F.avg_pool2d(den, f, f, ceil_mode=True)
+        est = F.interpolate(n / d.clamp(min=1e-6), size=(h, w), mode="bilinear", align_corners=False)
+        sup = F.interpolate((d > 0).float(), size=(h, w), mode="bilinear", align_corners=False) > 0.999
+        new = sup & ~found
+        out = torch.where(new, est, out)
+        level = torch.where(new, torch.full_like(level, k / levels), level)
+        found = found | new
+    # anything still empty (no depth at all in the view): global mean
+    tot = num.sum((-2, -1), keepdim=True) / den.sum((-2, -1), keepdim=True).clamp(min=1e-6)
+    out = torch.where(found, out, tot.expand_as(out))
+    level = torch.where(found, level, torch.ones_like(level))
+    return out, level
+
+
+# --------------------------------------------------------------------------- encoders
+
+class PatchEmbed(nn.Module):
+    """Image -> patch tokens: (B*V,3,H,W) -> (B*V,N,C)."""
+
+    def __init__(self, cfg, in_ch=3):
+        super().__init__()
+        self.proj = nn.Conv2d(in_ch, cfg.dim, cfg.patch, cfg.patch)
+
+    def forward(self, x):
+        return self.proj(x).flatten(2).transpose(1, 2)
+
+
+class CameraEncoder(nn.Module):
+    """Camera parameters -> one camera token per view (small MLP), plus a per-patch ray
+    embedding (direction and Plücker moment in the reference frame) so the network sees the
+    geometry of every patch, not just one summary token."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        # fx/W, fy/H, cx/W, cy/H, R (9), t/s (3), has_K, has_pose
+        self.mlp = nn.Sequential(nn.Linear(18, cfg.dim), nn.GELU(), nn.Linear(cfg.dim, cfg.dim))
+        self.rays = nn.Linear(8, cfg.dim)
+
+    def forward(self, K_n, R_rel, t_rel, k_mask, p_mask, rays):
+        kp = k_mask.float()[..., None]
+        pp = p_mask.float()[..., None]
+        intr = torch.stack([K_n[..., 0, 0], K_n[..., 1, 1], K_n[..., 0, 2], K_n[..., 1, 2]], -1)
+        feats = torch.cat([intr * kp, R_rel.flatten(-2) * pp, t_rel * pp, kp, pp], -1)
+        return self.mlp(feats), self.rays(rays)                               # (B,V,C), (B,V,N,C)
+
+
+class DepthEncoder(nn.Module):
+    """Depth / s -> patch embedding, added to the image tokens."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        self.proj = nn.Conv2d(3, cfg.dim, cfg.patch, cfg.patch)
+
+    def forward(self, logd_filled, mask, level):
+        return self.proj(torch.cat([logd_filled, mask.float(), level], 1)).flatten(2).transpose(1, 2)
+
+
+class PlaneSweep(nn.Module):
+    """Multi-view plane-sweep cost from the given poses (the triangulation cue one camera token
+    cannot carry). ZNCC of 5x5 grey patches between each posed view and the others over
+    log-spaced depth planes in units of s. Fixed features: they need no training to be right."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        self.cfg = cfg
+        planes = torch.exp(torch.linspace(math.log(cfg.sweep_near), math.log(cfg.sweep_far), cfg.sweep_planes))
+        self.register_buffer("planes", planes, persistent=False)
+        self.temperature = nn.Parameter(torch.tensor(20.0))
+
+    @staticmethod
+    def features(grey, k=5):
+        """(B*V,1,h,w) -> zero-mean unit-norm k*k patches (B*V,k*k,h,w)."""
+        f = F.unfold(grey, k, padding=k // 2).view(grey.shape[0], k * k, *grey.shape[-2:])
+        f = f - f.mean(1, keepdim=True)
+        return f / (f.norm(dim=1, keepdim=True) + 1e-3)
+
+    def forward(self, images, K, T_rel, sweep_mask):
+        """images (B,V,3,H,W); K (B,V,3,3) model pixels; T_rel (B,V,4,4) camera->ref with t in
+        units of s; sweep_mask (B,V) views taking part. Returns cost (B,V,D,h,w) (0 where not
+        swept), log-depth estimate (B,V,1,h,w), confidence (B,V,1,h,w)."""
+        cfg = self.cfg
+        b, v, _, H, W = images.shape
+        st = cfg.sweep_stride
+        h, w = H // st, W // st
+        grey = F.avg_pool2d(images.mean(2, keepdim=True).flatten(0, 1), st)    # (BV,1,h,w)
+        feat = self.features(grey).view(b, v, -1, h, w)
+        D = self.planes.numel()
+        uv = pixel_grid(h, w, st, images.device)                               # (h,w,2)
+        pix = torch.cat([uv, torch.ones_like(uv[..., :1])], -1).reshape(-1, 3)  # (hw,3)
+        cost = images.new_zeros(b, v, D, h, w)
+        for i in range(v):
+            for j in range(v):
+                if i == j:
+                    continue
+                pair = sweep_mask[:, i] & sweep_mask[:, j]
+                if not pair.any():
+                    continue
+                # points of view i on every plane, mapped into view j
+                rays = pix @ torch.linalg.inv(K[:, i]).transpose(1, 2)         # (B,hw,3)
+                T_ji = torch.linalg.inv(T_rel[:, j]) @ T_rel[:, i]             # i -> j
+                Xi = rays[:, None] * self.planes[None, :, None, None]          # (B,D,hw,3)
+                Xj = Xi @ T_ji[:, None, :3, :3].transpose(-1, -2) + T_ji[:, None, None, :3, 3]
+                pj = Xj @ K[:, j, None].transpose(-1, -2)
+                z = pj[..., 2:3]
+                uvj = pj[..., :2] / z.clamp(min=1e-6)
+                gx = (uvj[..., 0] + 0.5) / W * 2 - 1
+                gy = (uvj[..., 1] + 0.5) / H * 2 - 1
+                ok = (z[..., 0] > 1e-6) & (gx.abs() <= 1) & (gy.abs() <= 1)
+                grid = torch.stack([gx, gy], -1).view(b, D * h, w, 2)
+                fj = F.grid_sample(feat[:, j], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+                fj = fj.view(b, -1, D, h, w)
+                c = (fj * feat[:, i, :, None]).sum(1) * ok.view(b, D, h, w)    # (B,D,h,w)
+                cost[:, i] += c * pair.view(b, 1, 1, 1)
+        n_src = (sweep_mask.sum(1, keepdim=True) - 1).clamp(min=1).float()    # (B,1)
+        cost = cost / n_src.view(b, 1, 1, 1, 1)
+        prob = torch.softmax(cost * self.temperature, dim=2)
+        logd = (prob * self.planes.log().view(1, 1, D, 1, 1)).sum(2, keepdim=True)
+        conf = prob.max(2, keepdim=True).values
+        on = sweep_mask.view(b, v, 1, 1, 1).float()
+        return cost * on, logd * on, conf * on
+
+
+# --------------------------------------------------------------------------- transformer
+
+class Attention(nn.Module):
+    def __init__(self, cfg):
+        super().__init__()
+        self.heads = cfg.heads
+        self.qkv = nn.Linear(cfg.dim, 3 * cfg.dim)
+        self.proj = nn.Linear(cfg.dim, cfg.dim)
+
+    def forward(self, x):                                                       # (B',L,C)
+        b, n, c = x.shape
+        q, k, v = self.qkv(x).view(b, n, 3, self.heads, c // self.heads).permute(2, 0, 3, 1, 4)
+        y = F.scaled_dot_product_attention(q, k, v)                             # fused attention
+        return self.proj(y.transpose(1, 2).reshape(b, n, c))
+
+
+class Block(nn.Module):
+    def __init__(self, cfg):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(cfg.dim)
+        self.attn = Attention(cfg)
+        self.norm2 = nn.LayerNorm(cfg.dim)
+        hidden = int(cfg.dim * cfg.mlp_ratio)
+        self.mlp = nn.Sequential(nn.Linear(cfg.dim, hidden), nn.GELU(), nn.Linear(hidden, cfg.dim))
+
+    def forward(self, x):
+        x = x + self.attn(self.norm1(x))
+        return x + self.mlp(self.norm2(x))
+
+
+class AlternatingAttention(nn.Module):
+    """Frame blocks first, then cross-view ('global') and within-view blocks alternating.
+    Tokens (B,V,T,C); frame attention sees (B*V,T,C), global attention (B,V*T,C)."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        kinds = ["frame"] * cfg.frame_blocks
+        kinds += ["global" if i % 2 == 0 else "frame" for i in range(cfg.alternating_blocks)]
+        self.kinds = kinds
+        self.blocks = nn.ModuleList(Block(cfg) for _ in kinds)
+        n = len(kinds)
+        self.taps = sorted({max(0, n // 4 - 1), max(0, n // 2 - 1), max(0, 3 * n // 4 - 1), n - 1})
+
+    def forward(self, x):
+        b, v, t, c = x.shape
+        taps = []
+        for i, (kind, blk) in enumerate(zip(self.kinds, self.blocks)):
+            if kind == "frame":
+                x = blk(x.reshape(b * v, t, c)).view(b, v, t, c)
+            else:
+                x = blk(x.reshape(b, v * t, c)).view(b, v, t, c)
+            if i in self.taps:
+                taps.append(x)
+        return x, taps
+
+
+# --------------------------------------------------------------------------- heads
+
+def conv_block(cin, cout):
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.GELU(), nn.Conv2d(cout, cout, 3, padding=1), nn.GELU())
+
+
+class DPTHead(nn.Module):
+    """DPT-style dense head: tapped token layers reassembled into maps and fused coarse to
+    fine, then refined at full resolution with the colour image and the depth prior (filled
+    input depth or plane-sweep estimate). Predicts a log-depth correction to the prior, so given
+    depth passes through at pixel precision, and a confidence."""
+
+    def __init__(self, cfg, n_taps):
+        super().__init__()
+        c = cfg.head_dim
+        self.reassemble = nn.ModuleList(nn.Linear(cfg.dim, c) for _ in range(n_taps))
+        self.fuse16 = conv_block(c * n_taps, c)
+        self.fuse4 = conv_block(c + 3 + 4, c)        # + rgb, prior (log, level, avail), sweep conf
+        self.fuse2 = conv_block(c + 3 + 3, c // 2)
+        self.out = nn.Sequential(nn.Conv2d(c // 2 + 3 + 3, c // 2, 3, padding=1), nn.GELU(), nn.Conv2d(c // 2, 2, 3, padding=1))
+        nn.init.zeros_(self.out[-1].weight)
+        nn.init.zeros_(self.out[-1].bias)
+
+    def forward(self, taps, hp, wp, rgb, prior, sweep_conf):
+        """taps: list of (BV,N,C); rgb (BV,3,H,W); prior (BV,3,H,W) = (log-depth, level, avail);
+        sweep_conf (BV,1,H,W). Returns log-depth (BV,1,H,W), confidence logit (BV,1,H,W)."""
+        bv = rgb.shape[0]
+        H, W = rgb.shape[-2:]
+        maps = [r(t).transpose(1, 2).reshape(bv, -1, hp, wp) for r, t in zip(self.reassemble, taps)]
+        x = self.fuse16(torch.cat(maps, 1))
+
+        def at(z, size, mode="bilinear"):
+            if z.shape[-2:] == size:
+                return z
+            if mode == "area":
+                return F.adaptive_avg_pool2d(z, size)
+            return F.interpolate(z, size=size, mode=mode, align_corners=False)
+
+        s4 = (H // 4, W // 4)
+        x = self.fuse4(torch.cat([at(x, s4), at(rgb, s4, "area"), at(prior, s4, "area"), at(sweep_conf, s4, "area")], 1))
+        s2 = (H // 2, W // 2)
+        x = self.fuse2(torch.cat([at(x, s2), at(rgb, s2, "area"), at(prior, s2, "area")], 1))
+        x = self.out(torch.cat([at(x, (H, W)), rgb, prior], 1))
+        logd = prior[:, :1] * prior[:, 2:3] + x[:, :1]
+        return logd, x[:, 1:2]
+
+
+class CameraHead(nn.Module):
+    """Camera token -> intrinsics (log fx/W, log fy/H, cx/W, cy/H) and the pose relative to the
+    reference view (6D rotation, translation in units of s)."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, cfg.dim), nn.GELU(), nn.Linear(cfg.dim, 13))
+        with torch.no_grad():
+            self.mlp[-1].weight.mul_(0.01)
+            self.mlp[-1].bias.copy_(torch.tensor([0.0, 0.0, 0.5, 0.5, 1, 0, 0, 0, 1, 0, 0, 0, 0]))
+
+    def forward(self, cam_tok):
+        y = self.mlp(cam_tok)
+        return y[..., :4], rotation_6d_to_matrix(y[..., 4:10]), y[..., 10:13]
+
+
+# --------------------------------------------------------------------------- the model
+
+class MAGP(nn.Module):
+    def __init__(self, cfg: MAGPConfig | None = None):
+        super().__init__()
+        self.cfg = cfg = cfg or MAGPConfig()
+        self.patch_embed = PatchEmbed(cfg)
+        self.camera_encoder = CameraEncoder(cfg)
+        self.depth_encoder = DepthEncoder(cfg)
+        self.plane_sweep = PlaneSweep(cfg)
+        self.sweep_embed = nn.Linear(cfg.sweep_planes + 1, cfg.dim)
+        # shared learnable placeholders for a view's missing camera / depth
+        self.camera_placeholder = nn.Parameter(torch.zeros(cfg.dim))
+        self.depth_placeholder = nn.Parameter(torch.zeros(cfg.dim))
+        self.scale_mode = nn.Embedding(3, cfg.dim)
+        self.aggregator = AlternatingAttention(cfg)
+        self.norm = nn.LayerNorm(cfg.dim)
+        self.dpt_head = DPTHead(cfg, len(self.aggregator.taps))
+        self.camera_head = CameraHead(cfg)
+        nn.init.normal_(self.camera_placeholder, std=0.02)
+        nn.init.normal_(self.depth_placeholder, std=0.02)
+        nn.init.normal_(self.scale_mode.weight, std=0.02)
+        self.register_buffer("rgb_mean", torch.tensor([0.45, 0.45, 0.45]).view(1, 1, 3, 1, 1), persistent=False)
+        self.register_buffer("rgb_std", torch.tensor([0.25, 0.25, 0.25]).view(1, 1, 3, 1, 1), persistent=False)
+
+    def forward(self, images, K, k_mask, cam_to_world, pose_mask, depth):
+        """images (B,V,3,H,W) in [0,1]; K (B,V,3,3) model-input pixels (ignored where not
+        k_mask (B,V)); cam_to_world (B,V,4,4) metres (ignored where not pose_mask (B,V));
+        depth (B,V,H,W) metres, <= 0 or NaN invalid.
+
+        Returns dict: depth (B,V,H,W) m, conf (B,V,H,W), K (B,V,3,3), cam_to_world (B,V,4,4)
+        in the reference view's frame with metric translation, tokens (B,V,T,C), scale (B,),
+        scale_mode (B,), ref (B,), log_depth (B,V,H,W) in units of s, and the raw camera head."""
+        cfg = self.cfg
+        b, v, _, H, W = images.shape
+        p = cfg.patch
+        hp, wp = H // p, W // p
+        dev = images.device
+        depth = torch.nan_to_num(depth, nan=0.0)
+        dmask = depth > 0
+        s, mode, ref = metric_scale(cam_to_world, pose_mask, depth, dmask, cfg)
+        sv = s.view(b, 1, 1, 1)
+
+        # poses in the reference frame, translations in units of s
+        T_rel = relative_poses(cam_to_world, ref)
+        T_rel = torch.where(pose_mask[..., None, None], T_rel, torch.eye(4, device=dev).expand_as(T_rel))
+        T_rel = torch.cat([T_rel[..., :3, :3], T_rel[..., :3, 3:] / s.view(b, 1, 1, 1)], -1)
+        T_rel = torch.cat([T_rel, torch.tensor([0, 0, 0, 1.0], device=dev).expand(b, v, 1, 4)], -2)
+        K = torch.where(k_mask[..., None, None], K, torch.eye(3, device=dev).expand_as(K))
+        size = torch.tensor([W, H, 1.0], device=dev)
+        K_n = K / size.view(3, 1)                                               # rows / (W, H, 1)
+
+        # ---- tokens: image patches + position + rays + depth + plane sweep + scale mode
+        x = (images - self.rgb_mean) / self.rgb_std
+        tok = self.patch_embed(x.flatten(0, 1)).view(b, v, hp * wp, -1)
+        tok = tok + sincos_2d(hp, wp, cfg.dim, dev)
+
+        uv = pixel_grid(hp, wp, p, dev).reshape(-1, 2)
+        pix = torch.cat([uv, torch.ones_like(uv[:, :1])], -1)                  # (N,3)
+        dirs = F.normalize(pix @ torch.linalg.inv(K).transpose(-1, -2), dim=-1)  # (B,V,N,3) cam
+        R_rel, t_rel = T_rel[..., :3, :3], T_rel[..., :3, 3]
+        pm = pose_mask[..., None, None].float()
+        dirs_ref = dirs @ R_rel.transpose(-1, -2)
+        dirs_w = dirs_ref * pm + dirs * (1 - pm)
+        moment = torch.cross(t_rel[:, :, None].expand_as(dirs_w), dirs_w, dim=-1) * pm
+        km = k_mask[..., None, None].float()
+        rays = torch.cat([dirs_w * km, moment * km, km.expand(b, v, hp * wp, 1), pm.expand(b, v, hp * wp, 1)], -1)
+        cam_tok, ray_tok = self.camera_encoder(K_n, R_rel, t_rel, k_mask, pose_mask, rays)
+        has_cam = (k_mask | pose_mask)[..., None]
+        cam_tok = torch.where(has_cam, cam_tok, self.camera_placeholder.expand_as(cam_tok))
+        tok = tok + ray_tok
+
+        logd_in = torch.log(depth.clamp(min=1e-6) / sv)
+        logd_fill, level = fill_depth(logd_in.flatten(0, 1)[:, None], dmask.flatten(0, 1)[:, None])
+        has_depth = dmask.flatten(2).any(-1)                                    # (B,V)
+        d_tok = self.depth_encoder(logd_fill, dmask.flatten(0, 1)[:, None], level).view(b, v, hp * wp, -1)
+        tok = tok + torch.where(has_depth[..., None, None], d_tok, self.depth_placeholder.expand_as(d_tok))
+
+        kp = k_mask & pose_mask
+        sweep_mask = kp & (kp.sum(1, keepdim=True) >= 2)                       # needs >= 2 posed views
+        cost, sweep_logd, sweep_conf = self.plane_sweep(images, K, T_rel, sweep_mask)
+        cost_p = F.adaptive_avg_pool2d(cost.flatten(0, 1), (hp, wp)).flatten(2).transpose(1, 2)
+        flag = sweep_mask.flatten()[:, None, None].float().expand(-1, hp * wp, 1)
+        tok = tok + self.sweep_embed(torch.cat([cost_p, flag], -1)).view(b, v, hp * wp, -1)
+
+        tok = torch.cat([cam_tok[:, :, None], tok], 2)                          # (B,V,T,C)
+        tok = tok + self.scale_mode(mode)[:, None, None]
+        tok, taps = self.aggregator(tok)
+        tok = self.norm(tok)
+
+        # ---- heads
+        intr, R_pred, t_pred = self.camera_head(tok[:, :, 0])
+        fx, fy = torch.exp(intr[..., 0]) * W, torch.exp(intr[..., 1]) * H
+        cx, cy = intr[..., 2] * W, intr[..., 3] * H
+        K_pred = torch.zeros(b, v, 3, 3, device=dev)
+        K_pred[..., 0, 0], K_pred[..., 1, 1], K_pred[..., 0, 2], K_pred[..., 1, 2] = fx, fy, cx, cy
+        K_pred[..., 2, 2] = 1
+
+        up = lambda z: F.interpolate(z, size=(H, W), mode="bilinear", align_corners=False)  # noqa: E731
+        sw_logd = up(sweep_logd.flatten(0, 1))
+        sw_conf = up(sweep_conf.flatten(0, 1))
+        hd = has_depth.flatten()[:, None, None, None]
+        sw = sweep_mask.flatten()[:, None, None, None]
+        prior_log = torch.where(hd, logd_fill, torch.where(sw, sw_logd, torch.zeros_like(logd_fill)))
+        prior_lvl = torch.where(hd, level, torch.ones_like(level))
+        avail = (hd | sw).float().expand_as(prior_log)
+        prior = torch.cat([prior_log, prior_lvl, avail], 1)
+        taps_f = [t[:, :, 1:].flatten(0, 1) for t in taps]
+        logd, conf_logit = self.dpt_head(taps_f, hp, wp, x.flatten(0, 1), prior, sw_conf)
+        logd = logd.view(b, v, H, W)
+        depth_out = torch.exp(logd) * sv
+
+        T_pred = torch.eye(4, device=dev).repeat(b, v, 1, 1)
+        T_pred[..., :3, :3] = R_pred
+        T_pred[..., :3, 3] = t_pred * s.view(b, 1, 1)
+        return {
+            "depth": depth_out,
+            "log_depth": logd,
+            "conf": 1 + torch.exp(conf_logit.view(b, v, H, W).clamp(max=10)),
+            "K": K_pred,
+            "cam_to_ref": T_pred,
+            "rot": R_pred,
+            "trans": t_pred,
+            "intr": intr,
+            "tokens": tok,
+            "scale": s,
+            "scale_mode": mode,
+            "ref": ref,
+        }

@@ -1,0 +1,230 @@
+"""Reconstructor: numpy in, numpy out. Resizing, metric bookkeeping and back-projection around
+the MAGP network; no ROS.
+
+    rec = Reconstructor()                              # shipped weights, CPU
+    out = rec(images, K=None, cam_to_world=None, depth=None)
+
+Given inputs are respected: returned intrinsics and extrinsics are the given ones, and where
+valid depth was given the output depth is that depth (the network fills and corrects the rest).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from magp_ros.model import MAGP, MAGPConfig
+
+DEFAULT_RESOLUTION = 192  # model input width; height follows the aspect ratio
+
+
+def _per_view(x, v, name):
+    if x is None:
+        return [None] * v
+    if isinstance(x, np.ndarray) and x.ndim >= 1 and x.shape[0] == v and x.dtype != object:
+        x = list(x)
+    x = list(x)
+    if len(x) != v:
+        raise ValueError(f"{name}: got {len(x)} entries for {v} views (give None or one entry per view)")
+    return x
+
+
+def scale_intrinsics(K, sx, sy):
+    """K for an image resized by (sx, sy), pixel centres at integer coordinates (OpenCV)."""
+    K = np.asarray(K, dtype=np.float64).copy()
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K
+
+
+def backproject(depth, K, cam_to_world):
+    """depth (H,W) metres, K (3,3), cam_to_world (4,4) -> world points (H,W,3); NaN stays NaN."""
+    h, w = depth.shape
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    x = (u - K[0, 2]) / K[0, 0] * depth
+    y = (v - K[1, 2]) / K[1, 1] * depth
+    pc = np.stack([x, y, depth], -1)
+    R = cam_to_world[:3, :3].astype(np.float32)
+    t = cam_to_world[:3, 3].astype(np.float32)
+    return pc @ R.T + t
+
+
+def check_pose(T, i):
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"view {i}: cam_to_world must be 4x4, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"view {i}: cam_to_world has non-finite values")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0:
+        raise ValueError(f"view {i}: cam_to_world rotation is not a proper rotation (R^T R != I or det < 0)")
+    return T
+
+
+def check_K(K, i):
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"view {i}: K must be 3x3, got shape {K.shape}")
+    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or abs(np.linalg.det(K)) < 1e-12:
+        raise ValueError(f"view {i}: K is singular or has fx/fy <= 0 or non-finite entries: {K.tolist()}")
+    return K
+
+
+class Reconstructor:
+    """MAGP inference on numpy arrays. `weights`: path, None (shipped) or 'random' (untrained,
+    for development only)."""
+
+    def __init__(self, weights=None, device="cpu", resolution=None, num_threads=None, bf16=None):
+        if num_threads:
+            torch.set_num_threads(int(num_threads))
+        self.device = torch.device(device)
+        if weights == "random":
+            cfg, meta, state = MAGPConfig(), {}, None
+        else:
+            from magp_ros.weights import load_state
+
+            state, cfg_d, meta = load_state(weights)
+            cfg = MAGPConfig(**cfg_d)
+        self.model = MAGP(cfg)
+        if state is not None:
+            self.model.load_state_dict(state)
+        self.model.eval().to(self.device)
+        self.meta = meta
+        self.cfg = cfg
+        self.resolution = int(resolution or meta.get("resolution", DEFAULT_RESOLUTION))
+        self.bf16 = bool(bf16) if bf16 is not None else False
+        w, h = self.model_size(4 / 3)
+        self.input_size = (w, h)
+        self.token_dim = cfg.dim + 4          # learned features + (x, y, z, depth) in metres
+        self.tokens_per_view = 1 + (w // cfg.patch) * (h // cfg.patch)
+
+    def model_size(self, aspect):
+        """(W, H) the network runs at for an image of width/height `aspect`."""
+        p = self.cfg.patch
+        w = max(p, int(round(self.resolution / p)) * p)
+        h = max(p, int(round(self.resolution / aspect / p)) * p)
+        return w, h
+
+    # ------------------------------------------------------------------ validation
+    def _check(self, images, K, cam_to_world, depth):
+        if isinstance(images, np.ndarray) and images.ndim == 4:
+            images = list(images)
+        images = list(images)
+        if not images:
+            raise ValueError("images: need at least one view")
+        v = len(images)
+        h0, w0 = None, None
+        for i, im in enumerate(images):
+            im = np.asarray(im)
+            if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
+                raise ValueError(f"view {i}: image must be uint8 RGB (H,W,3), got {im.dtype} {im.shape}")
+            if h0 is None:
+                h0, w0 = im.shape[:2]
+            elif im.shape[:2] != (h0, w0):
+                raise ValueError(f"view {i}: image size {im.shape[1]}x{im.shape[0]} differs from view 0's {w0}x{h0}")
+        K = [None if k is None else check_K(k, i) for i, k in enumerate(_per_view(K, v, "K"))]
+        T = [None if t is None else check_pose(t, i) for i, t in enumerate(_per_view(cam_to_world, v, "cam_to_world"))]
+        D = []
+        for i, d in enumerate(_per_view(depth, v, "depth")):
+            if d is None:
+                D.append(None)
+                continue
+            d = np.asarray(d, dtype=np.float32)
+            if d.shape != (h0, w0):
+                raise ValueError(f"view {i}: depth shape {d.shape} does not match the image ({h0}, {w0})")
+            d = np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32)
+            D.append(d if np.isfinite(d).any() else None)
+        return images, K, T, D, (h0, w0)
+
+    # ------------------------------------------------------------------ inference
+    @torch.inference_mode()
+    def __call__(self, images, K=None, cam_to_world=None, depth=None):
+        images, K_in, T_in, D_in, (h0, w0) = self._check(images, K, cam_to_world, depth)
+        v = len(images)
+        w, h = self.model_size(w0 / h0)
+        sx, sy = w / w0, h / h0
+        import cv2
+
+        ims = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) if (w, h) != (w0, h0) else im for im in images])
+        Km = np.stack([scale_intrinsics(k, sx, sy) if k is not None else np.eye(3) for k in K_in])
+        Tm = np.stack([t if t is not None else np.eye(4) for t in T_in])
+        Dm = np.zeros((v, h, w), np.float32)
+        for i, d in enumerate(D_in):
+            if d is not None:
+                # nearest keeps measured values unblended (no invented depths at edges)
+                Dm[i] = np.nan_to_num(cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST), nan=0.0)
+        k_mask = np.array([k is not None for k in K_in])
+        p_mask = np.array([t is not None for t in T_in])
+
+        dev = self.device
+        tens = lambda a, dt=torch.float32: torch.from_numpy(np.ascontiguousarray(a)).to(dev, dt)[None]  # noqa: E731
+        # poses go in relative to the first posed view, in float64, so a world frame far from
+        # the origin costs no float32 precision
+        ref = int(np.argmax(p_mask)) if p_mask.any() else 0
+        T_ref = Tm[ref] if p_mask.any() else np.eye(4)
+        Tm_rel = np.linalg.inv(T_ref) @ Tm
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16 and dev.type == "cpu"):
+            out = self.model(tens(ims).permute(0, 1, 4, 2, 3) / 255.0, tens(Km), tens(k_mask, torch.bool),
+                             tens(Tm_rel), tens(p_mask, torch.bool), tens(Dm))
+
+        # ---- back to the input resolution
+        logd = out["log_depth"].float()[0]                                     # (V,h,w) units of s
+        s = float(out["scale"][0])
+        logd_full = F.interpolate(logd[:, None], size=(h0, w0), mode="bilinear", align_corners=False)[:, 0]
+        depth_out = (torch.exp(logd_full) * s).cpu().numpy().astype(np.float32)
+        conf = F.interpolate(out["conf"].float()[0][:, None], size=(h0, w0), mode="bilinear", align_corners=False)[:, 0]
+        conf = conf.cpu().numpy().astype(np.float32)
+        for i, d in enumerate(D_in):
+            if d is not None:
+                ok = np.isfinite(d)
+                depth_out[i][ok] = d[ok]
+
+        K_pred = out["K"].float()[0].cpu().numpy().astype(np.float64)
+        K_out = np.stack([K_in[i] if K_in[i] is not None else scale_intrinsics(K_pred[i], 1 / sx, 1 / sy) for i in range(v)])
+        T_pred = out["cam_to_ref"].float()[0].cpu().numpy().astype(np.float64)
+        T_pred[ref] = np.eye(4)     # the reference view defines the frame
+        T_out = np.stack([T_in[i] if T_in[i] is not None else T_ref @ T_pred[i] for i in range(v)])
+
+        points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)])
+        tokens = self._geometry_tokens(out["tokens"].float()[0].cpu().numpy(), depth_out, K_out, T_out)
+        return {
+            "depth": depth_out,
+            "confidence": conf,
+            "K": K_out,
+            "cam_to_world": T_out,
+            "points": points.astype(np.float32),
+            "tokens": tokens,
+            "scale": s,
+            "scale_mode": int(out["scale_mode"][0]),
+            "given": {"K": k_mask, "pose": p_mask, "depth": np.array([d is not None for d in D_in])},
+        }
+
+    def _geometry_tokens(self, feats, depth, K, T):
+        """Geometry tokens (V, T, C+4): the network's final tokens followed by each token's
+        metric anchor in the world frame: (x, y, z, depth) in metres of its patch centre (camera
+        token: camera centre, depth 0). The network works in a normalised unit; the anchor is
+        what makes the tokens metric for a policy."""
+        v, t, c = feats.shape
+        p = self.cfg.patch
+        h0, w0 = depth.shape[1:]
+        w, h = self.model_size(w0 / h0)
+        hp, wp = h // p, w // p
+        # patch centres at the input resolution
+        uc = ((np.arange(wp) + 0.5) * p) * (w0 / w) - 0.5
+        vc = ((np.arange(hp) + 0.5) * p) * (h0 / h) - 0.5
+        ui = np.clip(np.round(uc).astype(int), 0, w0 - 1)
+        vi = np.clip(np.round(vc).astype(int), 0, h0 - 1)
+        out = np.zeros((v, t, c + 4), np.float32)
+        out[..., :c] = feats
+        for i in range(v):
+            d = depth[i][np.ix_(vi, ui)]                                        # (hp,wp)
+            x = (ui[None, :] - K[i, 0, 2]) / K[i, 0, 0] * d
+            y = (vi[:, None] - K[i, 1, 2]) / K[i, 1, 1] * d
+            pc = np.stack([x, y, d], -1).reshape(-1, 3)
+            pw = pc @ T[i][:3, :3].T + T[i][:3, 3]
+            out[i, 0, c:c + 3] = T[i][:3, 3]
+            out[i, 1:, c:c + 3] = pw
+            out[i, 1:, c + 3] = d.reshape(-1)
+        return out
