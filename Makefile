@@ -1,0 +1,55 @@
+# make test  - set up .venv if needed, (re)install magp_ros, run the whole test suite
+# make demo  - set up likewise, then run the replay on the shipped sample bag
+# make bench - set up likewise, then run the benchmarks (bench/run_all.py)
+#
+# The venv is the install prefix: pip installs the package into it for real
+# (not editable) each run, so .venv holds share/ament_index/.../magp_ros,
+# share/magp_ros/package.xml and lib/magp_ros/<exe>, as a colcon install would.
+
+# The ROS 2 wheels are built for CPython 3.11.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+REQS_STAMP := $(VENV)/.magp_requirements.stamp
+
+# Environment of every command below (and of the processes tests start).
+export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
+export RMW_IMPLEMENTATION := rmw_fastrtps_cpp
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+unexport ROS_LOCALHOST_ONLY
+
+PYTEST_ARGS ?=
+
+.PHONY: all install test demo bench clean
+
+all: test
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+
+$(REQS_STAMP): requirements.txt | $(PY)
+	$(PY) -m pip install -r requirements.txt
+	touch $@
+
+# Quick (a few seconds), so always redone: the prefix never lags the source.
+# build/lib is cleared so files deleted from the source tree don't linger in
+# the wheel.
+install: $(REQS_STAMP)
+	rm -rf build/lib build/bdist.* build/pip_launchers
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation --force-reinstall .
+
+test: install
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+demo: install
+	$(VENV)/lib/magp_ros/magp_replay bags/tabletop_rgbd_2cam -o out/tabletop_demo --eval --overwrite
+
+bench: install
+	@if [ -f bench/run_all.py ]; then \
+		$(PY) bench/run_all.py; \
+	else \
+		echo "bench/run_all.py does not exist yet; no benchmarks to run" >&2; exit 1; \
+	fi
+
+clean:
+	rm -rf build/lib build/bdist.* build/pip_launchers magp_ros.egg-info
