@@ -46,6 +46,8 @@ and raises instead:
 Both derive from `StampOrderError` (a `ValueError`) and carry ``key``, ``stamp_ns`` and
 ``last_ns``.
 
+Neither class locks: call them from one thread (or hold a lock), e.g. the executor's.
+
 `NearestCache` keeps the recent messages of a secondary stream (camera info, depth, poses)
 to attach to a set by nearest stamp.
 """

@@ -192,6 +192,11 @@ CASES = [
         b: 20 50
         arrival: a0 a10 a20 a30 a40 b20 a50 b50
      """, ['a20 b20 @b20', 'a50 b50 @b50'], {'slop_ms': 5, 'queue_size': 3}),
+    ('b goes silent and comes back: sets resume, stale a frames are not used', """
+        a: 0 33 66 100 133 166 200 233 266 300 333
+        b: 1 34 267 301 334
+     """, ['a0 b1 @a33', 'a33 b34 @a66', 'a266 b267 @a300', 'a300 b301 @a333'],
+     {'slop_ms': 10, 'queue_size': 4}),
     ('one camera passes every message through at once', """
         a: 0 33 34 100 133
      """, ['a0 @a0', 'a33 @a33', 'a34 @a34', 'a100 @a100', 'a133 @a133'], {'slop_ms': 10}),
