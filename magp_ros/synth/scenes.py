@@ -322,7 +322,8 @@ def _room(rng):
             r = rng.uniform(0.1, 0.35)
             half = np.array([r, r, r])
             rad = r
-        # Keep a free ring around the room centre for cameras to stand in.
+        if np.any(2 * (rad + 0.05) >= hi[:2] - lo[:2]):
+            continue
         for _ in range(30):
             xy = rng.uniform(lo[:2] + rad + 0.05, hi[:2] - rad - 0.05)
             if all(np.hypot(*(xy - q)) >= rad + r for q, r in placed):
