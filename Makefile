@@ -11,6 +11,8 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 PY := $(VENV)/bin/python
 REQS_STAMP := $(VENV)/.magp_requirements.stamp
+# Several people may run make in one checkout; serialise writes to .venv.
+LOCKED := $(if $(shell command -v flock),flock $(VENV)/.magp_install.lock)
 
 # Environment of every command below (and of the processes tests start).
 export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
@@ -28,15 +30,15 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 
 $(REQS_STAMP): requirements.txt | $(PY)
-	$(PY) -m pip install -r requirements.txt
+	$(LOCKED) $(PY) -m pip install -r requirements.txt
 	touch $@
 
 # Quick (a few seconds), so always redone: the prefix never lags the source.
 # build/lib is cleared so files deleted from the source tree don't linger in
 # the wheel.
 install: $(REQS_STAMP)
-	rm -rf build/lib build/bdist.* build/pip_launchers
-	$(PY) -m pip install --quiet --no-deps --no-build-isolation --force-reinstall .
+	$(LOCKED) sh -c 'rm -rf build/lib build/bdist.* build/pip_launchers && \
+		$(PY) -m pip install --quiet --no-deps --no-build-isolation --force-reinstall .'
 
 test: install
 	$(PY) -m pytest -q $(PYTEST_ARGS)

@@ -64,7 +64,7 @@ setup(
         include=[package_name, package_name + '.*',
                  'msg_adapters', 'msg_adapters.*']),
     package_data={package_name: ['weights/*.safetensors', 'weights/*.md',
-                                 'weights/*.json']},
+                                 'weights/*.json', 'weights/*.yaml']},
     data_files=data_files,
     zip_safe=False,
     maintainer='magp_ros maintainers',
