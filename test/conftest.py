@@ -134,11 +134,13 @@ def stale_installed_files():
     installed = {str(f): f.hash.value for f in (dists[0].files or []) if f.hash}
     stale = []
     for pkg in SOURCE_PACKAGES:
-        for src in sorted((SOURCE_ROOT / pkg).rglob('*.py')):
-            if '__pycache__' in src.parts:
+        for src in sorted((SOURCE_ROOT / pkg).rglob('*')):
+            if '__pycache__' in src.parts or not src.is_file():
                 continue
             rel = src.relative_to(SOURCE_ROOT).as_posix()
             if rel not in installed:
+                if src.suffix != '.py':
+                    continue  # not package data (e.g. a scratch file)
                 # find_packages() skips folders without __init__.py.
                 stale.append(f'{rel} not installed')
             elif installed[rel] != _record_hash(src):
