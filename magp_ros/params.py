@@ -85,9 +85,9 @@ SPECS = (
               '>= 0'),
     ParamSpec('max_rate', 'double', 0.0,
               'Most output sets per second (Hz); 0 = as fast as the model runs.', '>= 0'),
-    ParamSpec('resolution', 'integer[]', None,
-              'Model input size [width, height] in pixels (multiples of the patch size); '
-              'not set = the model\'s default.'),
+    ParamSpec('resolution', 'integer', 0,
+              'Model input width in pixels (height follows the images\' aspect ratio, both '
+              'rounded to the patch size); 0 = the model\'s default.', '>= 0'),
     ParamSpec('weights', 'string', '',
               'Path to a .safetensors weights file; empty = the shipped weights.'),
     ParamSpec('device', 'string', 'cpu', 'Torch device: cpu, or cuda[:N] when torch has it.'),
@@ -145,7 +145,7 @@ class Params:
     slop: float = 0.03
     min_frame_period: float = 0.0
     max_rate: float = 0.0
-    resolution: tuple = None
+    resolution: int = 0
     weights: str = ''
     device: str = 'cpu'
     num_threads: int = 0
@@ -192,23 +192,15 @@ class Params:
             if not (math.isfinite(kw[name]) and kw[name] >= 0):
                 raise ValueError(f'parameter {name}: must be a finite number >= 0, got '
                                  f'{kw[name]}')
-        if kw['num_threads'] < 0:
-            raise ValueError(f'parameter num_threads: must be >= 0, got {kw["num_threads"]}')
+        for name in ('num_threads', 'resolution'):
+            if kw[name] < 0:
+                raise ValueError(f'parameter {name}: must be >= 0, got {kw[name]}')
         if kw['output_reliability'] not in RELIABILITIES:
             raise ValueError(f'parameter output_reliability: must be one of {RELIABILITIES}, '
                              f'got {kw["output_reliability"]!r}')
         if not (kw['device'] == 'cpu' or kw['device'].startswith('cuda')):
             raise ValueError(f"parameter device: must be 'cpu' or 'cuda[:N]', got "
                              f"{kw['device']!r}")
-        res = kw['resolution']
-        if res is not None:
-            res = tuple(res)
-            if len(res) == 0:
-                res = None
-            elif len(res) != 2 or min(res) <= 0:
-                raise ValueError(f'parameter resolution: must be [width, height] with positive '
-                                 f'integers, got {list(res)}')
-        kw['resolution'] = res
         if not kw['world_frame']:
             raise ValueError('parameter world_frame: must not be empty')
 
@@ -329,7 +321,6 @@ def _rclpy_type(type_name):
 
 def _declare(node, name, type_name, default, description, constraints=''):
     from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.parameter import Parameter
     descriptor = ParameterDescriptor(
         name=name, description=description, additional_constraints=constraints,
         read_only=True)
@@ -338,8 +329,6 @@ def _declare(node, name, type_name, default, description, constraints=''):
         # load_params_file does; Params.from_dict checks the type.
         descriptor.dynamic_typing = True
         value = default
-    elif default is None:
-        value = {'integer[]': Parameter.Type.INTEGER_ARRAY}[type_name]
     else:
         value = default
     return node.declare_parameter(name, value, descriptor).value
