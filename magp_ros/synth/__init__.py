@@ -10,7 +10,7 @@ World frame z up (REP 103); cameras OpenCV optical (x right, y down, z forward);
 
 import numpy as np
 
-from .render import render
+from .raycast import render
 from .rigs import RIGS, intrinsics, look_at, sample_rig
 from .scenes import KINDS, Scene, sample_scene
 from .sensor import MODES, simulate_depth_sensor

@@ -13,25 +13,25 @@ _EPS = 1e-6
 _NEAR = 1e-3
 
 
-def _pixel_bbox(lo, hi, K, w2c_R, w2c_t, width, height):
-    """Pixel rectangle (u0, u1, v0, v1) covering a world AABB, or None if not visible."""
-    corners = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing='ij')).reshape(3, -1).T
-    pts = np.where(corners, hi, lo) @ w2c_R.T + w2c_t
-    z = pts[:, 2]
-    if np.all(z <= _NEAR):
-        return None
-    if np.any(z <= _NEAR):
-        return 0, width, 0, height
+_CORNERS = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing='ij')).reshape(3, -1).T.astype(bool)
+
+
+def _pixel_bboxes(lo, hi, K, w2c_R, w2c_t, width, height):
+    """Pixel rectangles [u0, u1, v0, v1] (P,4) covering world AABBs; u0 = u1 = 0 if unseen."""
+    pts = np.where(_CORNERS[None], hi[:, None], lo[:, None]) @ w2c_R.T + w2c_t  # (P,8,3)
+    z = pts[..., 2]
     uv = pts @ K.T
-    u = uv[:, 0] / z
-    v = uv[:, 1] / z
-    u0 = max(int(np.floor(u.min())) - 1, 0)
-    u1 = min(int(np.ceil(u.max())) + 2, width)
-    v0 = max(int(np.floor(v.min())) - 1, 0)
-    v1 = min(int(np.ceil(v.max())) + 2, height)
-    if u0 >= u1 or v0 >= v1:
-        return None
-    return u0, u1, v0, v1
+    with np.errstate(divide='ignore', invalid='ignore'):
+        u = uv[..., 0] / z
+        v = uv[..., 1] / z
+    box = np.stack([np.floor(u.min(1)) - 1, np.ceil(u.max(1)) + 2,
+                    np.floor(v.min(1)) - 1, np.ceil(v.max(1)) + 2], 1)
+    # A box straddling the camera plane may cover any pixel.
+    box = np.where((z <= _NEAR).any(1)[:, None], [0, width, 0, height], box)
+    box = np.clip(np.nan_to_num(box), 0, [width, width, height, height]).astype(np.int64)
+    unseen = (z <= _NEAR).all(1) | (box[:, 0] >= box[:, 1]) | (box[:, 2] >= box[:, 3])
+    box[unseen] = 0
+    return box
 
 
 def _hit_box(o, d, half):
@@ -81,74 +81,94 @@ def _hit_sphere(o, d, half):
 _HIT = {BOX: _hit_box, CYLINDER: _hit_cylinder, 2: _hit_sphere}
 
 
-def _hash(ix, iy, iz, seed):
-    """Integer lattice hash -> float in [0, 1)."""
-    h = ix * np.uint32(374761393) + iy * np.uint32(668265263) + iz * np.uint32(2246822519) + seed
-    h = (h ^ (h >> np.uint32(13))) * np.uint32(1274126177)
-    h = h ^ (h >> np.uint32(16))
-    return (h & np.uint32(0xFFFFFF)).astype(np.float32) * np.float32(1.0 / 2**24)
+# Value noise lattice: random values looked up by a mixed integer hash of the cell corner.
+_TABLE = np.random.default_rng(20240607).random(1 << 16, dtype=np.float32)
+_HA, _HB, _HC = np.uint32(374761393), np.uint32(668265263), np.uint32(2246822519)
+_HM, _S15, _S16 = np.uint32(2654435761), np.uint32(15), np.uint32(16)
+
+
+def _lattice(h):
+    h = h ^ (h >> _S15)
+    return _TABLE.take((h * _HM) >> _S16)
 
 
 def value_noise(q, seed):
-    """Smooth 3D value noise in [0, 1]; q (N,3) float, seed (N,) uint32."""
+    """Smooth 3D value noise in [0, 1]; q (3,N) float32 (components contiguous), seed (N,)."""
     f = np.floor(q)
-    t = (q - f).astype(np.float32)
+    t = q - f
     t = t * t * (3 - 2 * t)
-    i = f.astype(np.int64).astype(np.uint32)
-    ix, iy, iz = i[:, 0], i[:, 1], i[:, 2]
-    one = np.uint32(1)
-    tx, ty, tz = t[:, 0], t[:, 1], t[:, 2]
-    out = 0.0
-    for cz in (0, 1):
-        z = iz + one if cz else iz
-        wz = tz if cz else 1 - tz
-        acc = 0.0
-        for cy in (0, 1):
-            y = iy + one if cy else iy
-            wy = ty if cy else 1 - ty
-            a = _hash(ix, y, z, seed)
-            b = _hash(ix + one, y, z, seed)
-            acc = acc + wy * (a + tx * (b - a))
-        out = out + wz * acc
+    i = f.astype(np.int32).view(np.uint32)
+    hx0 = i[0] * _HA
+    hx1 = hx0 + _HA
+    hy0 = i[1] * _HB
+    hy1 = hy0 + _HB
+    hz0 = i[2] * _HC + seed
+    tx, ty, tz = t
+    out = None
+    for hz, wz in ((hz0, 1 - tz), (hz0 + _HC, tz)):
+        a, b = hx0 + hz, hx1 + hz
+        c00, c10 = _lattice(a + hy0), _lattice(b + hy0)
+        c01, c11 = _lattice(a + hy1), _lattice(b + hy1)
+        x0 = c00 + tx * (c10 - c00)
+        x1 = c01 + tx * (c11 - c01)
+        v = wz * (x0 + ty * (x1 - x0))
+        out = v if out is None else out + v
     return out
 
 
 def _fbm(q, seed, octaves=3):
-    total = 0.0
-    amp = 1.0
-    norm = 0.0
-    for k in range(octaves):
-        total = total + amp * value_noise(q, seed + np.uint32(k * 7919))
+    total = value_noise(q, seed)
+    amp, norm = 0.5, 1.0
+    for k in range(1, octaves):
+        q = q * np.float32(2.0)
+        total += amp * value_noise(q, seed + np.uint32(k * 7919))
         norm += amp
         amp *= 0.5
-        q = q * 2.0
-    return total / norm
+    return total / np.float32(norm)
 
 
 def texture(scene, mat, local):
-    """Linear albedo (N,3) of material indices `mat` (N,) at local 3D points (N,3)."""
+    """Linear albedo (N,3) float32 of material indices `mat` (N,) at local points (N,3)."""
     M = scene.materials
-    q = local * M.freq[mat, None] + M.offset[mat]
-    seed = M.seed[mat]
-    pat = M.pattern[mat]
+    loc = np.ascontiguousarray(local.T, np.float32)
+    off = M.offset32.take(mat, axis=1)
+    q = loc * M.freq32.take(mat) + off
+    seed = M.seed.take(mat)
+    pat = M.pattern.take(mat)
     n = _fbm(q, seed)
-    s = np.ones_like(n) * 0.5
-    # Contrast-stretch the smooth noise, it clusters around 0.5.
-    s = np.where(pat == NOISE, np.clip((n - 0.5) * 2.2 + 0.5, 0, 1), s)
-    chk = (np.floor(q).astype(np.int64).sum(axis=1) & 1).astype(np.float32)
-    s = np.where(pat == CHECKER, 0.15 + 0.7 * chk + 0.3 * (n - 0.5), s)
-    st = 0.5 + 0.5 * np.sin(2 * np.pi * (np.einsum('ni,ni->n', q, M.stripe_dir[mat])
-                                         + 1.5 * n))
-    s = np.where(pat == STRIPES, st, s)
-    bl = np.clip((n - 0.5) * 8.0 + 0.5, 0, 1)
-    s = np.where(pat == BLOBS, bl, s)
+    # Smooth noise clusters around 0.5: stretch it; the other patterns are shaped by it.
+    s = np.clip((n - 0.5) * 2.2 + 0.5, 0, 1)
+    if np.any(pat == CHECKER):
+        chk = (np.floor(q).astype(np.int32).sum(axis=0) & 1).astype(np.float32)
+        s = np.where(pat == CHECKER, 0.15 + 0.7 * chk + 0.3 * (n - 0.5), s)
+    if np.any(pat == STRIPES):
+        ph = (q * M.stripe32.take(mat, axis=1)).sum(axis=0) + 1.5 * n
+        s = np.where(pat == STRIPES, 0.5 + 0.5 * np.sin(np.float32(2 * np.pi) * ph), s)
+    s = np.where(pat == BLOBS, np.clip((n - 0.5) * 8.0 + 0.5, 0, 1), s)
     s = np.where(pat == PLAIN, 0.3 + 0.4 * n, s)
-    s = s.astype(np.float32)[:, None]
-    col = M.c0[mat] * (1 - s) + M.c1[mat] * s
-    qd = local * M.detail_freq[mat, None] + M.offset[mat]
-    det = value_noise(qd, seed + np.uint32(104729))
-    col = col * (1.0 + M.detail[mat, None] * (2 * det[:, None] - 1))
-    return np.clip(col, 0.0, 1.0)
+    c0 = M.c0f.take(mat, axis=1)
+    col = c0 + s * (M.c1f.take(mat, axis=1) - c0)
+    det = value_noise(loc * M.detail32.take(mat) + off, seed + np.uint32(104729))
+    col *= 1.0 + M.detailf.take(mat) * (2 * det - 1)
+    return col.T
+
+
+# Linear intensity -> sRGB-ish 8 bit, by table (a power per pixel is slow).
+_GAMMA_N = 4096
+_GAMMA = np.round(np.linspace(0, 1, _GAMMA_N) ** (1 / 2.2) * 255).astype(np.uint8)
+_GAMMA_F = np.linspace(0, 1, _GAMMA_N, dtype=np.float32) ** np.float32(1 / 2.2) * 255
+
+
+def _rays(K, R, width, height):
+    """World ray directions (H,W,3) float32 with unit optical-axis component."""
+    Ki = np.linalg.inv(K)
+    u = np.arange(width, dtype=float)
+    v = np.arange(height, dtype=float)
+    # K^-1 [u, v, 1] is affine in u and v.
+    cam = (Ki[:, 0][None, None] * u[None, :, None] + Ki[:, 1][None, None] * v[:, None, None]
+           + Ki[:, 2][None, None])
+    cam /= cam[..., 2:3]
+    return (cam @ R.T).astype(np.float32)
 
 
 def render(scene, K, cam_to_world, width, height, rng=None, rgb_noise=0.0):
@@ -163,37 +183,35 @@ def render(scene, K, cam_to_world, width, height, rng=None, rgb_noise=0.0):
     T = np.asarray(cam_to_world, float)
     if K.shape != (3, 3) or T.shape != (4, 4):
         raise ValueError(f'K must be 3x3 and cam_to_world 4x4, got {K.shape} and {T.shape}')
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(T))) or abs(np.linalg.det(K)) < 1e-12:
+        raise ValueError('K must be finite and invertible, cam_to_world finite')
     width, height = int(width), int(height)
     R, o = T[:3, :3], T[:3, 3]
     if np.any(o <= scene.room_lo) or np.any(o >= scene.room_hi):
         raise ValueError(f'camera centre {o} is outside the scene enclosure')
-    w2c_R, w2c_t = R.T, -R.T @ o
-
-    u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
-    pix = np.stack([u, v, np.ones_like(u)], axis=-1)
-    dcam = pix @ np.linalg.inv(K).T
-    dcam /= dcam[..., 2:3]
-    d = dcam @ R.T  # (H,W,3) world directions with unit optical-axis component
+    d = _rays(K, R, width, height)
+    o32 = o.astype(np.float32)
 
     # Enclosure, seen from inside: the nearest exit face.
     with np.errstate(divide='ignore', invalid='ignore'):
-        tt = np.where(d > 0, (scene.room_hi - o) / d, (scene.room_lo - o) / d)
-    tt = np.where(np.abs(d) < 1e-12, np.inf, tt)
+        tt = np.where(d > 0, (scene.room_hi - o).astype(np.float32) / d,
+                      (scene.room_lo - o).astype(np.float32) / d)
+    tt[np.abs(d) < 1e-12] = np.inf
     axis = np.argmin(tt, axis=-1)
     tbuf = np.take_along_axis(tt, axis[..., None], -1)[..., 0]
     dax = np.take_along_axis(d, axis[..., None], -1)[..., 0]
-    ibuf = (2 * axis + (dax > 0)).astype(np.int64)  # face ids 0..5
+    ibuf = (2 * axis + (dax > 0)).astype(np.int32)  # face ids 0..5
 
     lo, hi = scene.aabb
-    for k in range(len(scene.shape)):
-        bb = _pixel_bbox(lo[k], hi[k], K, w2c_R, w2c_t, width, height)
-        if bb is None:
+    boxes = _pixel_bboxes(lo, hi, K, R.T, -R.T @ o, width, height).tolist()
+    rot32 = scene.rot.astype(np.float32)
+    half32 = scene.half.astype(np.float32)
+    for k, (u0, u1, v0, v1) in enumerate(boxes):
+        if u1 == 0:
             continue
-        u0, u1, v0, v1 = bb
-        rk = scene.rot[k]
-        dl = d[v0:v1, u0:u1] @ rk
-        ol = (o - scene.centre[k]) @ rk
-        t = _HIT[int(scene.shape[k])](ol, dl, scene.half[k])
+        rk = rot32[k]
+        ol = ((o - scene.centre[k]) @ scene.rot[k]).astype(np.float32)
+        t = _HIT[int(scene.shape[k])](ol, d[v0:v1, u0:u1] @ rk, half32[k])
         tb = tbuf[v0:v1, u0:u1]
         closer = t < tb
         tb[closer] = t[closer]
@@ -201,54 +219,65 @@ def render(scene, K, cam_to_world, width, height, rng=None, rgb_noise=0.0):
 
     # Shading, per pixel from the winning primitive.
     depth = tbuf
-    pts = (o + depth[..., None] * d).reshape(-1, 3)
+    pts = (o32 + depth[..., None] * d).reshape(-1, 3)
     ids = ibuf.reshape(-1)
     n = pts.shape[0]
-    normal = np.zeros((n, 3))
+    normal = np.zeros((n, 3), np.float32)
     local = pts.copy()
     mat = np.empty(n, np.int64)
     obj = np.full(n, -1, np.int16)
 
     wall = ids < 6
     f = ids[wall]
-    nw = np.zeros((f.size, 3))
+    nw = np.zeros((f.size, 3), np.float32)
     nw[np.arange(f.size), f // 2] = np.where(f % 2 == 0, 1.0, -1.0)  # inward
     normal[wall] = nw
-    mat[wall] = scene.wall_mat[f]
+    mat[wall] = scene.wall_mat.take(f)
 
-    pr = ~wall
+    pr = np.flatnonzero(~wall)
     k = ids[pr] - 6
     if k.size:
-        rk = scene.rot[k]
-        loc = np.einsum('nji,nj->ni', rk, pts[pr] - scene.centre[k])
-        h = scene.half[k]
-        shp = scene.shape[k]
+        rk = rot32[k]
+        loc = np.einsum('nji,nj->ni', rk, pts[pr] - scene.centre.astype(np.float32)[k])
+        h = half32[k]
+        shp = scene.shape.take(k)
+        nl = np.empty_like(loc)
+        ar = np.arange(k.size)
         # Box: the face whose slab the point lies on.
         ax = np.argmax(np.abs(loc) / h, axis=1)
         nb = np.zeros_like(loc)
-        nb[np.arange(k.size), ax] = np.sign(loc[np.arange(k.size), ax])
-        # Cylinder: cap if closer (relatively) to the cap plane than to the side.
-        rho = np.hypot(loc[:, 0], loc[:, 1])
-        cap = np.abs(loc[:, 2]) / h[:, 2] > rho / h[:, 0]
-        nc = np.where(cap[:, None], np.stack([0 * rho, 0 * rho, np.sign(loc[:, 2])], 1),
-                      np.stack([loc[:, 0], loc[:, 1], 0 * rho], 1) / np.maximum(rho, 1e-12)[:, None])
-        ns = loc / np.linalg.norm(loc, axis=1, keepdims=True)
-        nl = np.where((shp == BOX)[:, None], nb, np.where((shp == CYLINDER)[:, None], nc, ns))
+        nb[ar, ax] = np.sign(loc[ar, ax])
+        nl[:] = nb
+        cyl = np.flatnonzero(shp == CYLINDER)
+        if cyl.size:
+            lc, hc = loc[cyl], h[cyl]
+            rho = np.hypot(lc[:, 0], lc[:, 1])
+            # Cap if (relatively) closer to the cap plane than to the side.
+            cap = np.abs(lc[:, 2]) / hc[:, 2] > rho / hc[:, 0]
+            side = np.stack([lc[:, 0], lc[:, 1], 0 * rho], 1) / np.maximum(rho, 1e-12)[:, None]
+            side[cap] = 0
+            side[cap, 2] = np.sign(lc[cap, 2])
+            nl[cyl] = side
+        sph = np.flatnonzero(shp == 2)
+        if sph.size:
+            nl[sph] = loc[sph] / np.linalg.norm(loc[sph], axis=1, keepdims=True)
         normal[pr] = np.einsum('nij,nj->ni', rk, nl)
         local[pr] = loc
-        mat[pr] = scene.mat[k]
-        obj[pr] = scene.obj[k]
+        mat[pr] = scene.mat.take(k)
+        obj[pr] = scene.obj.take(k)
 
     albedo = texture(scene, mat, local)
-    lam = np.maximum(normal @ scene.light_dir, 0.0)
-    shade = (scene.ambient + scene.diffuse * lam).astype(np.float32)
+    lam = np.maximum(normal @ scene.light_dir.astype(np.float32), 0)
+    shade = np.float32(scene.ambient) + np.float32(scene.diffuse) * lam
     lin = albedo * shade[:, None]
-    img = np.clip(lin, 0, 1) ** (1 / 2.2) * 255.0
+    idx = np.clip(lin * (_GAMMA_N - 1) + 0.5, 0, _GAMMA_N - 1).astype(np.int32)
     if rgb_noise:
         if rng is None:
             raise ValueError('rgb_noise needs an rng')
-        img = img + rng.normal(0.0, rgb_noise, img.shape)
-    rgb = np.clip(img + 0.5, 0, 255).astype(np.uint8).reshape(height, width, 3)
-    ncam = (normal @ R).astype(np.float32).reshape(height, width, 3)
-    return dict(rgb=rgb, depth=depth.astype(np.float32), normal=ncam,
+        img = _GAMMA_F.take(idx) + rng.normal(0.0, rgb_noise, idx.shape).astype(np.float32)
+        rgb = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    else:
+        rgb = _GAMMA.take(idx)
+    ncam = (normal @ R.astype(np.float32)).reshape(height, width, 3)
+    return dict(rgb=rgb.reshape(height, width, 3), depth=depth, normal=ncam,
                 object_id=obj.reshape(height, width))

@@ -6,7 +6,7 @@ Poses are cam_to_world 4x4 in the OpenCV optical convention (x right, y down, z 
 
 import numpy as np
 
-from .render import _HIT
+from .raycast import _HIT
 from .scenes import inside_any
 
 

@@ -33,6 +33,17 @@ class Materials:
     stripe_dir: np.ndarray   # (M,3) unit vector
     offset: np.ndarray       # (M,3) texture-space offset
 
+    def __post_init__(self):
+        # float32 copies for the per-pixel shading.
+        # float32 copies, channel-major, for the per-pixel texture.
+        self.c0f = np.ascontiguousarray(self.c0.T, np.float32)
+        self.c1f = np.ascontiguousarray(self.c1.T, np.float32)
+        self.offset32 = np.ascontiguousarray(self.offset.T, np.float32)
+        self.stripe32 = np.ascontiguousarray(self.stripe_dir.T, np.float32)
+        self.freq32 = self.freq.astype(np.float32)
+        self.detail32 = self.detail_freq.astype(np.float32)
+        self.detailf = self.detail.astype(np.float32)
+
 
 @dataclass
 class Scene:
