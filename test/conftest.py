@@ -52,7 +52,10 @@ def _claim_domain_id():
     start = os.getpid() % 100
     for i in range(100):
         domain = 1 + (start + i) % 100
-        f = open(lock_dir / f'magp_ros_test_domain_{domain}.lock', 'w')
+        try:
+            f = open(lock_dir / f'magp_ros_test_domain_{domain}.lock', 'a')
+        except OSError:  # e.g. another user's lock file
+            continue
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
