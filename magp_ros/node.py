@@ -1,0 +1,308 @@
+"""magp_node: live metric geometry from a robot's cameras.
+
+    ros2 run magp_ros magp_node --ros-args -p cameras:="[head, wrist]" \
+        --params-file config/magp.yaml
+
+Thin around `magp_ros.pipeline`: parameters (`magp_ros.params`), one subscription per camera
+input (sensor-data QoS, relative topics so ``__ns`` and remapping work), an `InputAssembler` on
+the executor thread, and a worker thread running the `Pipeline` on the newest complete set
+(callbacks never wait for the model; a set that is replaced before the worker takes it counts
+as dropped). Diagnostics on /diagnostics at 1 Hz. Bad input is logged, throttled per topic and
+problem, and never stops the node.
+"""
+
+from collections import deque
+import sys
+import threading
+import time
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray, PoseStamped
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
+import msg_adapters
+from magp_ros.params import NODE_NAME, declare_parameters
+from magp_ros.pipeline import InputAssembler, Pipeline, Problem, SkippedSet, \
+    make_reconstructor, output_topics
+
+__all__ = ['MagpNode', 'main']
+
+INPUT_TYPES = {'image': Image, 'camera_info': CameraInfo, 'depth': Image, 'pose': PoseStamped}
+OUTPUT_TYPES = {'sensor_msgs/msg/PointCloud2': PointCloud2, 'sensor_msgs/msg/Image': Image,
+                'sensor_msgs/msg/CameraInfo': CameraInfo,
+                'geometry_msgs/msg/PoseArray': PoseArray}
+WARN_PERIOD_S = 5.0   # one warning per topic and problem per this many seconds
+STAGES = ('sync', 'queue', 'decode', 'model', 'backproject', 'serialise', 'publish')
+
+
+class _Stats:
+    """Counters and samples between two diagnostics ticks (guarded by the node's lock)."""
+
+    def __init__(self):
+        self.received = {}
+        self.published = 0
+        self.latency_ms = []
+        self.stages_ms = {s: [] for s in STAGES}
+
+    def stage(self, name, seconds):
+        self.stages_ms[name].append(seconds * 1e3)
+
+
+def _percentile(values, q):
+    if not values:
+        return float('nan')
+    v = sorted(values)
+    return v[min(len(v) - 1, int(round(q / 100.0 * (len(v) - 1))))]
+
+
+class MagpNode(Node):
+    """The node; `main` runs it. ``stop`` ends the worker thread (call before destroy_node)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.params = p = declare_parameters(self)
+        log = self.get_logger()
+        log.info(f'loading the model (weights: {p.weights or "shipped"}, device: {p.device})')
+        self.pipeline = Pipeline(make_reconstructor(p), p, classes=None)
+        self.assembler = InputAssembler(p, report=self._report)
+
+        self._lock = threading.Lock()
+        self._stats = _Stats()
+        self._tick = time.monotonic()
+        self._warned = {}              # (topic, category) -> (last monotonic, suppressed count)
+        self._recv = deque(maxlen=64)  # ((camera, stamp_ns), monotonic receive time) of images
+        self.sets_dropped = 0          # replaced in the worker's slot before being processed
+        self.sets_skipped = 0          # refused by the pipeline (bad input)
+        self.sets_published = 0
+        self._missing = {cam: [] for cam in p.cameras}
+
+        out_qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=3,
+            reliability=(ReliabilityPolicy.RELIABLE if p.output_reliability == 'reliable'
+                         else ReliabilityPolicy.BEST_EFFORT))
+        self._pubs = {topic: self.create_publisher(OUTPUT_TYPES[t], topic, out_qos)
+                      for topic, t in output_topics(p).items()}
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+
+        self._input_topics = []
+        for cam in p.cameras:
+            for kind in p.input_kinds():
+                topic = p.topic(cam, kind)
+                self._input_topics.append(topic)
+                self.create_subscription(INPUT_TYPES[kind], topic,
+                                         self._make_callback(cam, kind, topic),
+                                         qos_profile_sensor_data)
+
+        self._cond = threading.Condition()
+        self._pending = None
+        self._stopping = False
+        self._worker = threading.Thread(target=self._work, name='magp_worker', daemon=True)
+        self._worker.start()
+        # Wall-clock timer: diagnostics keep coming under use_sim_time without /clock.
+        self.create_timer(1.0, self._diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        resolved = [self.resolve_topic_name(t) for t in self._input_topics]
+        log.info(f'ready: cameras {list(p.cameras)}, inputs {resolved}, outputs '
+                 f'{[self.resolve_topic_name(t) for t in self._pubs]} in '
+                 f'{p.world_frame!r}; model input {self.pipeline.rec.input_size}')
+
+    # -- inputs (executor thread) -------------------------------------------------------------
+
+    def _make_callback(self, cam, kind, topic):
+        def callback(msg):
+            now = time.monotonic()
+            with self._lock:
+                self._stats.received[topic] = self._stats.received.get(topic, 0) + 1
+            try:
+                stamp = msg_adapters.stamp_to_ns(msg.header.stamp)
+            except (msg_adapters.MessageFormatError, ValueError) as exc:
+                self._report(Problem(cam, kind, topic, 'stamp', f'{exc}; message dropped'))
+                return
+            if kind == 'image':
+                self._recv.append(((cam, stamp), now))
+            for s in self.assembler.add(cam, kind, stamp, msg):
+                self._submit(s, now)
+        return callback
+
+    def _submit(self, input_set, now):
+        arrived = [t for key, t in self._recv
+                   if key in {(c.name, c.stamp_ns) for c in input_set.cameras}]
+        sync_s = now - max(arrived) if arrived else 0.0
+        with self._cond:
+            if self._pending is not None:
+                self.sets_dropped += 1
+            self._pending = (input_set, time.monotonic(), sync_s)
+            self._cond.notify()
+
+    # -- worker thread ------------------------------------------------------------------------
+
+    def _work(self):
+        period = 1.0 / self.params.max_rate if self.params.max_rate > 0 else 0.0
+        next_start = 0.0
+        while True:
+            with self._cond:
+                while not self._stopping:
+                    now = time.monotonic()
+                    if self._pending is not None and now >= next_start:
+                        break
+                    self._cond.wait(None if self._pending is None else next_start - now)
+                if self._stopping:
+                    return
+                input_set, queued, sync_s = self._pending
+                self._pending = None
+            start = time.monotonic()
+            next_start = start + period
+            try:
+                self._run(input_set, sync_s, start - queued)
+            except Exception as exc:  # noqa: BLE001 - the node must outlive any one set
+                if self._stopping or not rclpy.ok(context=self.context):
+                    return
+                self.get_logger().error(f'processing the set at {input_set.stamp_ns / 1e9:.6f} '
+                                        f's failed: {type(exc).__name__}: {exc}')
+
+    def _run(self, input_set, sync_s, queue_s):
+        try:
+            result = self.pipeline.process(input_set)
+        except SkippedSet as exc:
+            with self._lock:
+                self.sets_skipped += 1
+            for problem in exc.problems:
+                self._report(problem)
+            return
+        for problem in result.problems:
+            self._report(problem)
+        t0 = time.perf_counter()
+        for topic, msg in result:
+            self._pubs[topic].publish(msg)
+        publish_s = time.perf_counter() - t0
+        latency_ms = (self.get_clock().now().nanoseconds - result.stamp_ns) / 1e6
+        with self._lock:
+            self.sets_published += 1
+            st = self._stats
+            st.published += 1
+            st.latency_ms.append(latency_ms)
+            st.stage('sync', sync_s)
+            st.stage('queue', queue_s)
+            for name, seconds in result.timings.items():
+                st.stage(name, seconds)
+            st.stage('publish', publish_s)
+            self._missing = result.missing
+
+    def stop(self):
+        """Stop the worker (waits for the set in progress)."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
+        self._worker.join(timeout=10.0)
+
+    # -- problems and diagnostics -------------------------------------------------------------
+
+    def _report(self, problem):
+        key = (problem.topic or problem.camera, problem.category)
+        now = time.monotonic()
+        with self._lock:
+            last, suppressed = self._warned.get(key, (None, 0))
+            if last is not None and now - last < WARN_PERIOD_S:
+                self._warned[key] = (last, suppressed + 1)
+                return
+            self._warned[key] = (now, 0)
+        where = self.resolve_topic_name(problem.topic) if problem.topic else problem.camera
+        more = f' ({suppressed} similar in the last {WARN_PERIOD_S:.0f} s)' if suppressed else ''
+        # Throttled here per topic and problem; rclpy's throttle is per call site only.
+        self.get_logger().warning(f'{where}: {problem.text}{more}')
+
+    def _diagnostics(self):
+        now = time.monotonic()
+        with self._lock:
+            st, self._stats = self._stats, _Stats()
+            dt = max(now - self._tick, 1e-3)
+            self._tick = now
+            missing = dict(self._missing)
+            counters = (self.sets_published, self.sets_dropped, self.sets_skipped)
+        kv = []
+
+        def add(key, value):
+            kv.append(KeyValue(key=key, value=str(value)))
+
+        level, message = DiagnosticStatus.OK, 'publishing'
+        any_input = any(st.received.values())
+        if st.published == 0:
+            level, message = DiagnosticStatus.WARN, (
+                'no output: waiting for a synchronised set' if any_input else 'no input')
+        elif any(missing.get(c) for c in missing):
+            message = 'publishing; some inputs missing (placeholders used)'
+        for topic in self._input_topics:
+            add(f'input rate {self.resolve_topic_name(topic)} (Hz)',
+                f'{st.received.get(topic, 0) / dt:.2f}')
+        add('output rate (Hz)', f'{st.published / dt:.2f}')
+        add('latency p50 (ms)', f'{_percentile(st.latency_ms, 50):.1f}')
+        add('latency p95 (ms)', f'{_percentile(st.latency_ms, 95):.1f}')
+        add('sets published', counters[0])
+        add('sets dropped (model busy)', counters[1])
+        add('sets skipped (bad input)', counters[2])
+        add('images unmatched (sync)', self.assembler.sync.dropped)
+        add('time jumps (resets)', self.assembler.resets)
+        for cam in self.params.cameras:
+            add(f'missing {cam}', ', '.join(missing.get(cam) or []) or 'none')
+        for name in STAGES:
+            add(f'stage {name} p50 (ms)', f'{_percentile(st.stages_ms[name], 50):.2f}')
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [DiagnosticStatus(level=level, name=f'{self.get_name()}: pipeline',
+                                       message=message, hardware_id=self.get_fully_qualified_name(),
+                                       values=kv)]
+        self._diag_pub.publish(msg)
+
+
+def _help_text():
+    from magp_ros.params import EXTRINSICS_DESCRIPTION, SPECS
+    lines = ['parameters (--ros-args -p NAME:=VALUE, or --params-file FILE):']
+    for spec in SPECS:
+        default = '' if spec.default is None else f' (default: {spec.default!r})'
+        lines.append(f'  {spec.name} [{spec.type}]{default}: {spec.description}')
+    lines.append(f'  extrinsics.<camera> [double[]]: {EXTRINSICS_DESCRIPTION}')
+    return '\n'.join(lines)
+
+
+def main(args=None):
+    """Console script ``magp_node``; returns the exit code."""
+    import argparse
+    from rclpy.utilities import remove_ros_args
+    argv = list(sys.argv if args is None else ['magp_node', *args])
+    parser = argparse.ArgumentParser(
+        prog='magp_node', formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='Metric depth, camera poses, a fused point cloud and geometry tokens from '
+                    'synchronised camera images (MAGP). Topics: README "Topics".',
+        epilog=_help_text())
+    parser.parse_args(remove_ros_args(argv)[1:])  # --help exits here, before any ROS set-up
+
+    rclpy.init(args=argv)
+    node = None
+    code = 0
+    try:
+        node = MagpNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # noqa: BLE001 - startup problems end in one clear line
+        if rclpy.ok():
+            code = 1
+            rclpy.logging.get_logger(NODE_NAME).fatal(f'{type(exc).__name__}: {exc}')
+    finally:
+        if node is not None:
+            node.stop()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,588 @@
+"""From per-camera messages to output messages, without a ROS graph.
+
+The live node (`magp_ros.node`) and the bag replay (`magp_ros.replay`) share this module:
+
+    assembler = InputAssembler(params)
+    pipeline = Pipeline(make_reconstructor(params), params, classes)   # classes: see Pipeline
+    for input_set in assembler.add(camera, kind, stamp_ns, msg):      # kind: image|camera_info|
+        result = pipeline.process(input_set)                          #       depth|pose
+        for topic, msg in result: ...                                 # relative output topics
+
+`InputAssembler` groups the cameras' images with the approximate-time synchroniser
+(`magp_ros.sync`, message_filters' ApproximateTime semantics) and attaches camera info,
+depth and poses by nearest stamp within ``slop``. A camera that sends no depth (or camera
+info, or pose) is not waited for: the model's placeholder stands in.
+
+`Pipeline.process` decodes through `msg_adapters` (undistorting images whose CameraInfo has
+distortion), runs the `Reconstructor` and builds the output messages with the target message
+classes (rclpy's for the node, a rosbags typestore's for the replay).
+
+Bad input never raises out of `InputAssembler.add` except for the synchroniser's own
+`StampOrderError` (reported and handled inside); problems are reported as `Problem` records
+naming the camera, topic and what is wrong. `Pipeline.process` raises `SkippedSet` when a set
+cannot be used (bad image, model refuses the input) and otherwise treats a bad camera info,
+depth or pose as missing, listing it in ``result.problems``.
+"""
+
+from dataclasses import dataclass, field
+import re
+import time
+
+import numpy as np
+
+import msg_adapters
+from msg_adapters import MessageFormatError
+from magp_ros.sync import ApproximateTimeSynchronizer, NearestCache, OutOfOrderError, \
+    TimeJumpError
+
+__all__ = [
+    'AUX_KINDS',
+    'CameraInput',
+    'InputAssembler',
+    'InputSet',
+    'KINDS',
+    'OUTPUT_TYPES',
+    'Pipeline',
+    'PipelineResult',
+    'Problem',
+    'SkippedSet',
+    'make_reconstructor',
+    'output_topics',
+]
+
+KINDS = ('image', 'camera_info', 'depth', 'pose')
+AUX_KINDS = ('camera_info', 'depth', 'pose')
+# An auxiliary stream counts as live for a camera while its newest stamp is this close to
+# the image stamp; only live streams are waited for.
+AUX_LIVE_NS = 1_000_000_000
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One input problem: which camera and topic, a short category, and what is wrong."""
+
+    camera: str
+    kind: str         # image | camera_info | depth | pose | model
+    topic: str        # relative input topic (or '' for the model)
+    category: str     # e.g. 'encoding', 'size', 'intrinsics', 'stamp_back', 'time_jump'
+    text: str
+
+    def __str__(self):
+        where = self.topic or self.camera
+        return f'{where}: {self.text}'
+
+
+class SkippedSet(ValueError):
+    """The set could not be processed; ``problems`` says why (one or more `Problem`)."""
+
+    def __init__(self, problems):
+        self.problems = list(problems)
+        super().__init__('; '.join(str(p) for p in self.problems))
+
+
+@dataclass
+class CameraInput:
+    """One camera's messages in a synchronised set (None = not available)."""
+
+    name: str
+    stamp_ns: int                  # the image's stamp
+    image: object                  # sensor_msgs/Image
+    camera_info: object = None     # sensor_msgs/CameraInfo
+    depth: object = None           # sensor_msgs/Image 16UC1 / 32FC1
+    cam_to_world: np.ndarray = None  # 4x4, from pose_topic or extrinsics.<camera>
+    pose_source: str = None        # 'topic' | 'extrinsics' | None
+
+
+@dataclass
+class InputSet:
+    """A synchronised set, cameras in ``params.cameras`` order. ``stamp_ns`` = first camera's
+    image stamp; fused outputs carry it, per-camera outputs their own image's stamp."""
+
+    stamp_ns: int
+    cameras: list
+
+
+class PipelineResult(list):
+    """The output ``(topic, msg)`` pairs (a list), plus what happened on the way.
+
+    ``problems``: inputs treated as missing; ``timings``: seconds per stage (decode, model,
+    backproject, serialise); ``missing``: camera -> list of input kinds the model did not get;
+    ``stamp_ns`` and ``num_points`` (fused cloud size).
+    """
+
+    def __init__(self, outputs=(), *, stamp_ns=0, problems=(), timings=None, missing=None,
+                 num_points=0):
+        super().__init__(outputs)
+        self.stamp_ns = stamp_ns
+        self.problems = list(problems)
+        self.timings = dict(timings or {})
+        self.missing = dict(missing or {})
+        self.num_points = num_points
+
+
+def make_reconstructor(params):
+    """The `Reconstructor` the parameters ask for (weights, device, resolution, threads)."""
+    from magp_ros.reconstructor import Reconstructor
+    return Reconstructor(weights=params.weights or None, device=params.device,
+                         resolution=params.resolution or None,
+                         num_threads=params.num_threads or None)
+
+
+def output_topics(params):
+    """Relative output topic -> message type ('pkg/msg/Name'), in publishing order."""
+    from magp_ros.params import join_topic
+    topics = {'magp/points': 'sensor_msgs/msg/PointCloud2'}
+    for cam in params.cameras:
+        topics[join_topic(cam, 'magp/depth')] = 'sensor_msgs/msg/Image'
+        topics[join_topic(cam, 'magp/camera_info')] = 'sensor_msgs/msg/CameraInfo'
+    topics['magp/poses'] = 'geometry_msgs/msg/PoseArray'
+    if params.publish_tokens:
+        topics['magp/tokens'] = 'sensor_msgs/msg/PointCloud2'
+    return topics
+
+
+OUTPUT_TYPES = ('sensor_msgs/msg/PointCloud2', 'sensor_msgs/msg/Image',
+                'sensor_msgs/msg/CameraInfo', 'geometry_msgs/msg/PoseArray')
+
+
+# -- synchronisation --------------------------------------------------------------------------
+
+class InputAssembler:
+    """Feed ``add(camera, kind, stamp_ns, msg)``; get complete `InputSet` s back.
+
+    Images of all cameras are matched by `ApproximateTimeSynchronizer` (``slop``,
+    ``min_frame_period``). A complete set is held back while a live auxiliary stream of one
+    of its cameras (camera info, depth, pose that arrived within the last second) has not yet
+    reached the image stamp, so that its matching message can still come; it is released when
+    they arrive, when the next set completes, or on `flush`. Stamps jumping back by more than
+    a second (bag loop, simulation reset) reset everything.
+
+    ``report``: called with each `Problem` (default: appended to ``self.problems``).
+    Counters: ``sets`` (emitted), ``resets``, ``rejected`` (messages not used: out of order,
+    unknown camera); ``sync.dropped`` counts images the synchroniser could not match.
+    """
+
+    def __init__(self, params, report=None, queue_size=10, cache_size=30):
+        self.params = params
+        self.cameras = list(params.cameras)
+        self.kinds = set(params.input_kinds())
+        self.problems = []
+        self._report = report or self.problems.append
+        self.sync = ApproximateTimeSynchronizer(
+            self.cameras, params.slop_ns, queue_size,
+            min_period_ns=params.min_frame_period_ns or None)
+        self._caches = {(cam, kind): NearestCache(cache_size)
+                        for cam in self.cameras for kind in AUX_KINDS}
+        self._held = None
+        self.sets = 0
+        self.resets = 0
+        self.rejected = 0
+
+    def add(self, camera, kind, stamp_ns, msg):
+        """Add one message; return the sets it completes (a list, oldest first)."""
+        if camera not in self.cameras or kind not in KINDS:
+            self.rejected += 1
+            raise ValueError(f'unknown input {camera!r}/{kind!r}; cameras are {self.cameras}')
+        if kind != 'image':
+            self._caches[camera, kind].add(stamp_ns, msg)
+            return self._release(force=False)
+        try:
+            sets = self.sync.add(camera, stamp_ns, msg)
+        except TimeJumpError as exc:
+            self._problem(camera, 'image', 'time_jump',
+                          f'time jumped back by {(exc.last_ns - stamp_ns) / NS:.3f} s; '
+                          'synchroniser reset')
+            out = self.flush()
+            self.reset()
+            self.resets += 1
+            return out + self._complete(self.sync.add(camera, stamp_ns, msg))
+        except OutOfOrderError as exc:
+            self.rejected += 1
+            self._problem(camera, 'image', 'stamp_back',
+                          f'stamp {stamp_ns / NS:.6f} s is {(exc.last_ns - stamp_ns) / 1e6:.1f} '
+                          'ms older than the previous image; dropped')
+            return []
+        return self._complete(sets)
+
+    def flush(self):
+        """Release the held set, if any (end of a bag, or before a reset)."""
+        if self._held is None:
+            return []
+        held, self._held = self._held, None
+        return [self._assemble(held)]
+
+    def reset(self):
+        """Forget all pending messages (time jumped back)."""
+        self.sync.reset()
+        for cache in self._caches.values():
+            cache.clear()
+        self._held = None
+
+    @property
+    def held(self):
+        """True while a complete set waits for its auxiliary inputs."""
+        return self._held is not None
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _problem(self, camera, kind, category, text):
+        self._report(Problem(camera, kind, self.params.topic(camera, kind), category, text))
+
+    def _complete(self, sets):
+        out = []
+        for s in sets:
+            if self._held is not None:
+                out.append(self._assemble(self._held))  # a newer set exists: wait no longer
+            self._held = s
+            out.extend(self._release(force=False))
+        return out
+
+    def _waiting(self, s):
+        for cam in self.cameras:
+            stamp = s[cam][0]
+            for kind in AUX_KINDS:
+                if kind not in self.kinds:
+                    continue
+                latest = self._caches[cam, kind].latest()
+                if latest is None:
+                    continue
+                last = latest[0]
+                # Live (recent) and not yet at the image stamp: its match may still come.
+                if stamp - AUX_LIVE_NS <= last < stamp:
+                    return True
+        return False
+
+    def _release(self, force):
+        if self._held is None or (not force and self._waiting(self._held)):
+            return []
+        return self.flush()
+
+    def _assemble(self, s):
+        slop = self.params.slop_ns
+        cams = []
+        for cam in self.cameras:
+            stamp, image = s[cam]
+            ci = CameraInput(cam, stamp, image)
+            if 'camera_info' in self.kinds:
+                cache = self._caches[cam, 'camera_info']
+                ci.camera_info = cache.nearest(stamp, slop)
+                if ci.camera_info is None and cache.latest() is not None:
+                    # Intrinsics rarely change: a driver publishing camera info slower than
+                    # images (or only once) is still calibrated.
+                    ci.camera_info = cache.latest()[1]
+            if 'depth' in self.kinds:
+                ci.depth = self._caches[cam, 'depth'].nearest(stamp, slop)
+            if 'pose' in self.kinds:
+                pose = self._caches[cam, 'pose'].nearest(stamp, slop)
+                if pose is not None:
+                    ci.cam_to_world = self._pose_matrix(cam, pose)
+                    if ci.cam_to_world is not None:
+                        ci.pose_source = 'topic'
+            if ci.cam_to_world is None:
+                ci.cam_to_world = self.params.cam_to_world(cam)
+                if ci.cam_to_world is not None:
+                    ci.pose_source = 'extrinsics'
+            cams.append(ci)
+        self.sets += 1
+        return InputSet(cams[0].stamp_ns, cams)
+
+    def _pose_matrix(self, cam, msg):
+        frame = getattr(getattr(msg, 'header', None), 'frame_id', '')
+        if frame and frame.lstrip('/') != self.params.world_frame.lstrip('/'):
+            self._problem(cam, 'pose', 'frame',
+                          f'pose is in frame {frame!r}, expected world_frame '
+                          f'{self.params.world_frame!r}; pose ignored')
+            return None
+        try:
+            T = msg_adapters.pose_to_matrix(msg)
+        except (MessageFormatError, ValueError) as exc:
+            self._problem(cam, 'pose', 'pose', f'{exc}; pose ignored')
+            return None
+        if not np.all(np.isfinite(T)):
+            self._problem(cam, 'pose', 'pose', 'pose has NaN/Inf values; pose ignored')
+            return None
+        return T
+
+
+# -- processing -------------------------------------------------------------------------------
+
+@dataclass
+class _View:
+    """One camera decoded for the model."""
+
+    cam: CameraInput
+    rgb: np.ndarray
+    size: tuple                   # (W, H) of the published image
+    frame_id: str
+    K: np.ndarray = None          # intrinsics of `rgb` (rectified when rect is set)
+    depth: np.ndarray = None      # metres, NaN invalid, at `size`
+    T: np.ndarray = None          # model camera (rectified) to world
+    rect_R: np.ndarray = None     # CameraInfo R when the image was rectified with R != I
+    rect_P: np.ndarray = None     # CameraInfo P (3x4) when rectified
+    problems: list = field(default_factory=list)
+
+
+def _rigid(R):
+    T = np.eye(4)
+    T[:3, :3] = R
+    return T
+
+
+class Pipeline:
+    """`InputSet` -> output messages. ``classes``: the message family to build, anything
+    `msg_adapters.msg_class` accepts: None (rclpy), an rclpy/rosbags message class, or a
+    rosbags ``Typestore``.
+
+    ``process(input_set)`` returns a `PipelineResult` (a list of ``(topic, msg)``) or raises
+    `SkippedSet`. Not thread-safe: one thread calls `process`.
+    """
+
+    def __init__(self, reconstructor, params, classes=None):
+        from magp_ros.params import join_topic
+        self.rec = reconstructor
+        self.params = params
+        cl = msg_adapters.classes_like(classes) if not isinstance(
+            classes, msg_adapters.classes.MessageClasses) else classes
+        self.classes = cl
+        self._Image = cl['sensor_msgs/msg/Image']
+        self._CameraInfo = cl['sensor_msgs/msg/CameraInfo']
+        self._PointCloud2 = cl['sensor_msgs/msg/PointCloud2']
+        self._PoseArray = cl['geometry_msgs/msg/PoseArray']
+        self._Pose = cl['geometry_msgs/msg/Pose']
+        self._Header = cl['std_msgs/msg/Header']
+        self._topics = {cam: (join_topic(cam, 'magp/depth'), join_topic(cam, 'magp/camera_info'))
+                        for cam in params.cameras}
+        self._maps = {}  # camera -> (key, map1, map2) for undistortion
+
+    # -- decode -------------------------------------------------------------------------------
+
+    def _problem(self, view_or_cam, kind, category, text, problems):
+        cam = view_or_cam if isinstance(view_or_cam, str) else view_or_cam.name
+        problems.append(Problem(cam, kind, self.params.topic(cam, kind), category, text))
+
+    def _decode(self, cam, problems):
+        try:
+            rgb = msg_adapters.image_to_rgb(cam.image)
+        except (MessageFormatError, ValueError) as exc:
+            self._problem(cam.name, 'image', 'image', f'{exc}; set skipped', problems)
+            return None
+        h, w = rgb.shape[:2]
+        if h == 0 or w == 0:
+            self._problem(cam.name, 'image', 'image', 'empty image; set skipped', problems)
+            return None
+        frame_id = getattr(cam.image.header, 'frame_id', '') or cam.name
+        v = _View(cam, rgb, (w, h), frame_id, T=cam.cam_to_world)
+        if cam.camera_info is not None:
+            self._intrinsics(v, problems)
+        if cam.depth is not None:
+            self._depth(v, problems)
+        if v.rect_R is not None and v.T is not None:
+            v.T = v.T @ _rigid(v.rect_R.T)  # world <- optical <- rectified
+        return v
+
+    def _intrinsics(self, v, problems):
+        info = v.cam.camera_info
+        try:
+            K, w, h, model, D = msg_adapters.camera_info_to_intrinsics(info, image_size=v.size)
+        except (MessageFormatError, ValueError) as exc:
+            self._problem(v.cam.name, 'camera_info', 'intrinsics',
+                          f'{exc}; intrinsics treated as missing', problems)
+            return
+        if not np.any(D != 0):
+            v.K = K
+            return
+        binned = int(info.binning_x) > 1 or int(info.binning_y) > 1 or any(
+            int(getattr(info.roi, f)) for f in ('x_offset', 'y_offset', 'width', 'height'))
+        if binned:
+            self._problem(v.cam.name, 'camera_info', 'distortion',
+                          'distortion with binning/ROI is not supported; intrinsics treated '
+                          'as missing', problems)
+            return
+        try:
+            self._rectify(v, K, model, D)
+        except (ValueError, MessageFormatError) as exc:
+            self._problem(v.cam.name, 'camera_info', 'distortion',
+                          f'{exc}; image used unrectified, intrinsics treated as missing',
+                          problems)
+
+    def _rectify(self, v, K, model, D):
+        import cv2
+        info = v.cam.camera_info
+        R = np.asarray(info.r, dtype=np.float64).reshape(3, 3)
+        P = np.asarray(info.p, dtype=np.float64).reshape(3, 4)
+        if not np.any(R):
+            R = np.eye(3)  # unset R: monocular camera
+        if not (np.all(np.isfinite(P)) and P[0, 0] > 0 and P[1, 1] > 0):
+            P = np.hstack([K, np.zeros((3, 1))])
+        Kn = P[:, :3]
+        w, h = v.size
+        key = (model, K.tobytes(), D.tobytes(), R.tobytes(), Kn.tobytes(), w, h)
+        cached = self._maps.get(v.cam.name)
+        if cached is None or cached[0] != key:
+            if model in ('plumb_bob', 'rational_polynomial'):
+                m1, m2 = cv2.initUndistortRectifyMap(K, D, R, Kn, (w, h), cv2.CV_16SC2)
+            elif model == 'equidistant':
+                if D.size < 4:
+                    raise ValueError(f'equidistant distortion needs 4 coefficients, got {D.size}')
+                m1, m2 = cv2.fisheye.initUndistortRectifyMap(K, D[:4], R, Kn, (w, h),
+                                                             cv2.CV_16SC2)
+            else:
+                raise ValueError(f'distortion model {model!r} is not supported (plumb_bob, '
+                                 'rational_polynomial, equidistant)')
+            cached = (key, m1, m2)
+            self._maps[v.cam.name] = cached
+        _, m1, m2 = cached
+        v.rgb = cv2.remap(v.rgb, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        v.K = Kn.copy()
+        v.rect_P = P
+        if not np.allclose(R, np.eye(3)):
+            v.rect_R = R
+
+    def _depth(self, v, problems):
+        import cv2
+        try:
+            d = msg_adapters.depth_to_metres(v.cam.depth)
+        except (MessageFormatError, ValueError) as exc:
+            self._problem(v.cam.name, 'depth', 'depth', f'{exc}; depth treated as missing',
+                          problems)
+            return
+        w, h = v.size
+        dh, dw = d.shape[:2]
+        if (dw, dh) != (w, h):
+            if dw == 0 or dh == 0 or abs(dw / dh - w / h) > 0.01 * (w / h):
+                self._problem(v.cam.name, 'depth', 'size',
+                              f'depth is {dw} x {dh}, colour {w} x {h} (other aspect ratio, '
+                              'not registered?); depth treated as missing', problems)
+                return
+            # Registered depth at another resolution: nearest keeps measured values unblended.
+            d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST)
+        if v.rect_P is not None:
+            _, m1, m2 = self._maps[v.cam.name]
+            d = cv2.remap(d, m1, m2, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                          borderValue=float('nan'))
+        if not np.isfinite(d).any():
+            self._problem(v.cam.name, 'depth', 'depth',
+                          'no valid depth pixels (all 0/NaN/Inf); depth treated as missing',
+                          problems)
+            return
+        v.depth = d
+
+    # -- process ------------------------------------------------------------------------------
+
+    def process(self, input_set):
+        """Run one set; return a `PipelineResult` or raise `SkippedSet`."""
+        import cv2
+        t0 = time.perf_counter()
+        problems = []
+        views = [self._decode(cam, problems) for cam in input_set.cameras]
+        if any(v is None for v in views):
+            raise SkippedSet(problems)
+
+        # The model takes one image size: bring other sizes to the first camera's (exact for
+        # pinhole cameras: K scales per axis) and back afterwards.
+        W, H = views[0].size
+        images, Ks, depths = [], [], []
+        for v in views:
+            rgb, K, d = v.rgb, v.K, v.depth
+            if v.size != (W, H):
+                sx, sy = W / v.size[0], H / v.size[1]
+                rgb = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_AREA)
+                K = None if K is None else _scale_K(K, sx, sy)
+                d = None if d is None else cv2.resize(d, (W, H), interpolation=cv2.INTER_NEAREST)
+            images.append(rgb)
+            Ks.append(K)
+            depths.append(d)
+        Ts = [v.T for v in views]
+        t1 = time.perf_counter()
+        try:
+            out = self.rec(images, K=Ks, cam_to_world=Ts, depth=depths)
+        except ValueError as exc:
+            m = re.search(r'view (\d+)', str(exc))
+            cam = input_set.cameras[int(m.group(1))].name if m and int(
+                m.group(1)) < len(views) else input_set.cameras[0].name
+            problems.append(Problem(cam, 'model', '', 'model', f'model refused the input: {exc}'))
+            raise SkippedSet(problems) from None
+        t2 = time.perf_counter()
+
+        # No pose known anywhere: the model's world is the first (model) camera; say so.
+        posed = any(v.T is not None for v in views)
+        world = self.params.world_frame if posed else views[0].frame_id
+        fix = None
+        if not posed and views[0].rect_R is not None:
+            fix = _rigid(views[0].rect_R.T)  # rectified camera 0 -> its optical frame
+
+        depth_out, K_out, T_out = [], [], []
+        pts, cols, confs = [], [], []
+        for i, v in enumerate(views):
+            d = out['depth'][i]
+            K = out['K'][i]
+            T = out['cam_to_world'][i]
+            p = out['points'][i]
+            conf = out['confidence'][i]
+            if fix is not None:
+                T = fix @ T
+                p = p @ fix[:3, :3].T.astype(np.float32)
+            valid = np.isfinite(d) & (d > 0) & np.isfinite(p).all(axis=-1)
+            pts.append(p[valid])
+            cols.append(images[i][valid])
+            confs.append(conf[valid].astype(np.float32))
+            if v.size != (W, H):
+                d = cv2.resize(d, v.size, interpolation=cv2.INTER_NEAREST)
+                K = _scale_K(K, v.size[0] / W, v.size[1] / H)
+            depth_out.append(np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32))
+            K_out.append(K)
+            if v.rect_R is not None:
+                T = T @ _rigid(v.rect_R)  # back to the optical frame the extrinsics describe
+            T_out.append(T)
+        pts = np.concatenate(pts) if pts else np.zeros((0, 3), np.float32)
+        cols = np.concatenate(cols) if cols else np.zeros((0, 3), np.uint8)
+        confs = np.concatenate(confs) if confs else np.zeros(0, np.float32)
+        t3 = time.perf_counter()
+
+        outputs = []
+        stamp = input_set.stamp_ns
+        header = msg_adapters.make_header(stamp, world, self._Header)
+        outputs.append(('magp/points', msg_adapters.points_to_pointcloud2(
+            pts, cols, header=header, cls=self._PointCloud2,
+            fields_extra={'confidence': confs})))
+        for i, v in enumerate(views):
+            h = msg_adapters.make_header(v.cam.stamp_ns, v.frame_id, self._Header)
+            depth_topic, info_topic = self._topics[v.cam.name]
+            outputs.append((depth_topic, msg_adapters.numpy_to_image(
+                depth_out[i], '32FC1', header=h, cls=self._Image)))
+            P = None
+            if v.rect_P is not None and v.K is not None and out['given']['K'][i]:
+                P = v.rect_P  # keep the stereo baseline term of the rectified camera
+            info = msg_adapters.intrinsics_to_camera_info(
+                K_out[i], v.size[0], v.size[1], header=h, cls=self._CameraInfo, P=P)
+            if v.rect_R is not None:
+                info.r = v.rect_R.reshape(-1).copy()
+            outputs.append((info_topic, info))
+        poses = [msg_adapters.matrix_to_pose(T, cls=self._Pose) for T in T_out]
+        outputs.append(('magp/poses', self._PoseArray(header=header, poses=poses)))
+        if self.params.publish_tokens:
+            outputs.append(('magp/tokens', msg_adapters.tokens_to_msg(
+                np.ascontiguousarray(out['tokens'], dtype=np.float32), header=header,
+                cls=self._PointCloud2)))
+        t4 = time.perf_counter()
+
+        missing = {}
+        for i, v in enumerate(views):
+            miss = []
+            if self.params.use_camera_info and v.K is None:
+                miss.append('camera_info')
+            if self.params.use_depth and v.depth is None:
+                miss.append('depth')
+            if v.T is None:
+                miss.append('pose')
+            missing[v.cam.name] = miss
+        return PipelineResult(
+            outputs, stamp_ns=stamp, problems=problems, missing=missing, num_points=len(pts),
+            timings={'decode': t1 - t0, 'model': t2 - t1, 'backproject': t3 - t2,
+                     'serialise': t4 - t3})
+
+
+def _scale_K(K, sx, sy):
+    from magp_ros.reconstructor import scale_intrinsics
+    return scale_intrinsics(K, sx, sy)
