@@ -47,32 +47,34 @@ def _hit_box(o, d, half):
 
 
 def _hit_cylinder(o, d, half):
-    """Vertical cylinder (axis local z) with caps; o (3,), d (...,3)."""
+    """Vertical cylinder (axis local z) with caps; o and d (...,3) broadcast together."""
     r, hz = half[0], half[2]
+    ox, oy, oz = o[..., 0], o[..., 1], o[..., 2]
     dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
     a = dx * dx + dy * dy
-    b = o[0] * dx + o[1] * dy
-    c = o[0] ** 2 + o[1] ** 2 - r * r
+    b = ox * dx + oy * dy
+    c = ox * ox + oy * oy - r * r
     disc = b * b - a * c
     with np.errstate(divide='ignore', invalid='ignore'):
         ts = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
-        side = (disc >= 0) & (a > 1e-12) & (ts > _EPS) & (np.abs(o[2] + ts * dz) <= hz)
+        side = (disc >= 0) & (a > 1e-12) & (ts > _EPS) & (np.abs(oz + ts * dz) <= hz)
         t = np.where(side, ts, np.inf)
-        if abs(o[2]) > hz:
-            zc = hz if o[2] > 0 else -hz
-            tc = (zc - o[2]) / dz
-            xc = o[0] + tc * dx
-            yc = o[1] + tc * dy
-            cap = (tc > _EPS) & (xc * xc + yc * yc <= r * r)
+        above = np.abs(oz) > hz  # only a ray starting beyond a cap plane can enter by a cap
+        if np.any(above):
+            tc = (np.where(oz > 0, hz, -hz) - oz) / dz
+            xc = ox + tc * dx
+            yc = oy + tc * dy
+            cap = above & (tc > _EPS) & (xc * xc + yc * yc <= r * r)
             t = np.where(cap & (tc < t), tc, t)
     return t
 
 
 def _hit_sphere(o, d, half):
+    """Sphere at the local origin; o and d (...,3) broadcast together."""
     r = half[0]
-    a = np.einsum('...i,...i->...', d, d)
-    b = d @ o
-    c = o @ o - r * r
+    a = (d * d).sum(-1)
+    b = (d * o).sum(-1)
+    c = (o * o).sum(-1) - r * r
     disc = b * b - a * c
     t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
     return np.where((disc >= 0) & (t > _EPS), t, np.inf)
@@ -125,6 +127,71 @@ def _fbm(q, seed, octaves=3):
         norm += amp
         amp *= 0.5
     return total / np.float32(norm)
+
+
+def shadow_map(scene, res=160):
+    """Orthographic depth map of the primitives seen from the (directional) light.
+
+    View independent, so cast shadows agree across views. Enclosure faces do not cast.
+    """
+    if len(scene.shape) == 0:
+        return None
+    w = -scene.light_dir
+    u = np.cross(w, [0.0, 0.0, 1.0])
+    u = u / np.linalg.norm(u) if np.linalg.norm(u) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    v = np.cross(w, u)
+    basis = np.stack([u, v, w])
+    lo, hi = scene.aabb
+    corners = np.where(_CORNERS[None], hi[:, None], lo[:, None]) @ basis.T  # (P,8,3) in u,v,w
+    cmin = corners.reshape(-1, 3).min(0) - [0.01, 0.01, 0.1]
+    cmax = corners.reshape(-1, 3).max(0) + [0.01, 0.01, 0.0]
+    texel = (cmax[:2] - cmin[:2]).max() / res
+    nu, nv = (np.ceil((cmax[:2] - cmin[:2]) / texel).astype(int) + 1).tolist()
+    origin = cmin @ basis
+    buf = np.full((nv, nu), np.inf, np.float32)
+    ii = (np.arange(nu) + 0.5) * texel
+    jj = (np.arange(nv) + 0.5) * texel
+    for k in range(len(scene.shape)):
+        cu = (corners[k, :, 0] - cmin[0]) / texel
+        cv = (corners[k, :, 1] - cmin[1]) / texel
+        i0, i1 = max(int(cu.min()) - 1, 0), min(int(np.ceil(cu.max())) + 1, nu)
+        j0, j1 = max(int(cv.min()) - 1, 0), min(int(np.ceil(cv.max())) + 1, nv)
+        rk = scene.rot[k]
+        ol0 = (origin - scene.centre[k]) @ rk
+        # Ray origins on the map plane, in the primitive's frame.
+        ol = (ol0 + ii[i0:i1, None] * (u @ rk))[None] + (jj[j0:j1, None] * (v @ rk))[:, None]
+        t = _HIT[int(scene.shape[k])](ol.astype(np.float32), (w @ rk).astype(np.float32),
+                                      scene.half[k].astype(np.float32))
+        np.minimum(buf[j0:j1, i0:i1], t, out=buf[j0:j1, i0:i1])
+    return dict(basis=basis.astype(np.float32), origin=origin.astype(np.float32),
+                texel=float(texel), buf=buf)
+
+
+def _shadow(sm, pts, normal):
+    """Fraction (N,) in [0, 1] of each point's light blocked, 2x2 filtered."""
+    if sm is None:
+        return np.zeros(len(pts), np.float32)
+    texel = sm['texel']
+    # Offset along the normal against self-shadowing ("acne").
+    p = (pts + normal * np.float32(1.5 * texel) - sm['origin']) @ sm['basis'].T
+    a = p[:, 0] / texel - 0.5
+    b = p[:, 1] / texel - 0.5
+    s = p[:, 2] - np.float32(texel)
+    buf = sm['buf']
+    nv, nu = buf.shape
+    i0 = np.floor(a).astype(np.int64)
+    j0 = np.floor(b).astype(np.int64)
+    fa = (a - i0).astype(np.float32)
+    fb = (b - j0).astype(np.float32)
+    out = np.zeros(len(pts), np.float32)
+    for di, dj, wgt in ((0, 0, (1 - fa) * (1 - fb)), (1, 0, fa * (1 - fb)),
+                        (0, 1, (1 - fa) * fb), (1, 1, fa * fb)):
+        i, j = i0 + di, j0 + dj
+        ok = (i >= 0) & (i < nu) & (j >= 0) & (j < nv)
+        occ = np.zeros(len(pts), bool)
+        occ[ok] = buf[j[ok], i[ok]] < s[ok]
+        out += wgt * occ
+    return out
 
 
 def texture(scene, mat, local):
@@ -268,6 +335,9 @@ def render(scene, K, cam_to_world, width, height, rng=None, rgb_noise=0.0):
 
     albedo = texture(scene, mat, local)
     lam = np.maximum(normal @ scene.light_dir.astype(np.float32), 0)
+    if scene.shadow is None:
+        scene.shadow = shadow_map(scene)
+    lam *= 1 - _shadow(scene.shadow, pts, normal)
     shade = np.float32(scene.ambient) + np.float32(scene.diffuse) * lam
     lin = albedo * shade[:, None]
     idx = np.clip(lin * (_GAMMA_N - 1) + 0.5, 0, _GAMMA_N - 1).astype(np.int32)

@@ -66,6 +66,7 @@ class Scene:
     ambient: float
     diffuse: float
     cam: dict = field(default_factory=dict)  # camera placement ranges for sample_rig
+    shadow: object = field(default=None, repr=False)  # light's depth map, built on first render
 
     @property
     def aabb(self):
