@@ -84,6 +84,58 @@ def _point_field(PointField, name, offset, datatype, count=1):
     return PointField(name=name, offset=offset, datatype=datatype, count=count)
 
 
+def _bytes_at(rows, offset, size):
+    """(N,) view of ``size`` bytes at ``offset`` of each row of uint8 (N, point_step):
+    numpy copies such void items with memcpy, ~2x faster than per-float strided loops."""
+    return rows[:, offset:offset + size].view(f'V{size}')[:, 0]
+
+
+def _write_xyz(rows, xyz):
+    """xyz: C-contiguous little-endian float32 (N,3) into bytes 0..11 of each row."""
+    _bytes_at(rows, 0, 12)[:] = xyz.view('V12')[:, 0]
+
+
+def _cv2():
+    try:
+        import cv2
+    except ImportError:  # numpy fallback, ~2x slower
+        return None
+    return cv2
+
+
+# cv2 conversion to b g r a order, per image encoding (depth_image_proc's colour inputs)
+_TO_BGRA = {'rgb8': 'COLOR_RGB2BGRA', 'bgr8': 'COLOR_BGR2BGRA', 'rgba8': 'COLOR_RGBA2BGRA',
+            'bgra8': None, 'mono8': 'COLOR_GRAY2BGRA'}
+# (red, green, blue) channel of each encoding, for the numpy fallback
+_RGB_CHANNELS = {'rgb8': (0, 1, 2), 'rgba8': (0, 1, 2), 'bgr8': (2, 1, 0), 'bgra8': (2, 1, 0),
+                 'mono8': (0, 0, 0)}
+
+
+def _bgr0(img, encoding):
+    """(N,4) uint8 b g r 0 -- the bytes of little-endian uint32 0x00RRGGBB -- from a
+    uint8 image (H,W,C) / (H,W) for mono8, or colours (N,C), in ``encoding``."""
+    if img.ndim == 2 and encoding != 'mono8':
+        img = img.reshape(-1, 1, img.shape[1])
+    cv2 = _cv2()
+    if cv2 is not None:
+        code = _TO_BGRA[encoding]
+        out = np.array(img) if code is None else cv2.cvtColor(img, getattr(cv2, code))
+        out = out.reshape(-1, 4)
+        out[:, 3] = 0
+        return out
+    chans = img.reshape(-1, 1 if img.ndim == 2 else img.shape[2])
+    r, g, b = _RGB_CHANNELS[encoding]
+    out = np.zeros((chans.shape[0], 4), np.uint8)
+    out[:, 0] = chans[:, b]
+    out[:, 1] = chans[:, g]
+    out[:, 2] = chans[:, r]
+    return out
+
+
+def _write_rgb(rows, offset, bgr0):
+    _bytes_at(rows, offset, 4)[:] = np.ascontiguousarray(bgr0).view('V4')[:, 0]
+
+
 def _new_cloud(target, header, height, width, layout, point_step, is_dense, fill):
     """Allocate data for ``height * width`` points, let ``fill(uint8 (N, point_step))``
     write it in place, and build the message."""
@@ -102,7 +154,7 @@ def _new_cloud(target, header, height, width, layout, point_step, is_dense, fill
         header=coerce_header(header, target),
         height=height, width=width,
         fields=[_point_field(PointField, *f) for f in layout],
-        is_bigendian=_NATIVE_BIG, point_step=point_step, row_step=width * point_step,
+        is_bigendian=False, point_step=point_step, row_step=width * point_step,
         data=buf, is_dense=bool(is_dense))
 
 
@@ -154,14 +206,16 @@ def points_to_pointcloud2(points, colors=None, header=None, cls=None, organized=
             raise ValueError(f'colors is {colors.shape} {colors.dtype}, expected uint8 {lead + (3,)}')
         colors = colors.reshape(-1, 3)
     extras = _extra_arrays(extra_fields, lead)
-    flat = pts.reshape(-1, 3)
-    finite = np.isfinite(flat).all(axis=1)
-    dense = bool(finite.all())
+    # float32 first: float64 values beyond float32's range become inf, i.e. invalid
+    flat = np.ascontiguousarray(pts.reshape(-1, 3), dtype='<f4')
+    dense = bool(np.isfinite(flat).all())
     if drop_invalid is None:
         drop_invalid = not organized
     if drop_invalid and organized:
         raise ValueError('drop_invalid=True cannot keep an organized grid')
     if drop_invalid and not dense:
+        ok = np.isfinite(flat)
+        finite = ok[:, 0] & ok[:, 1] & ok[:, 2]  # ~10x faster than .all(axis=1)
         flat = flat[finite]
         colors = colors[finite] if colors is not None else None
         extras = [(n, a[finite], c) for n, a, c in extras]
@@ -183,29 +237,17 @@ def points_to_pointcloud2(points, colors=None, header=None, cls=None, organized=
     point_step = -(-end // 16) * 16
 
     def fill(rows):
-        f32 = rows.view(np.float32)
-        f32[:, 0:3] = flat
+        _write_xyz(rows, flat)
         if colors is not None:
-            little = 19 if _NATIVE_BIG else 16  # byte of blue in the uint32
-            step = -1 if _NATIVE_BIG else 1
-            rows[:, little] = colors[:, 2]
-            rows[:, little + step] = colors[:, 1]
-            rows[:, little + 2 * step] = colors[:, 0]
-        for name, off, dt, count, arr in extra_layout:
-            col = rows[:, off:off + dt.itemsize * count].view(dt)
-            col[:] = arr
+            _write_rgb(rows, 16, _bgr0(colors, 'rgb8'))
+        for _, off, dt, count, arr in extra_layout:
+            rows[:, off:off + dt.itemsize * count].view(dt.newbyteorder('<'))[:] = arr
 
     target = resolve_target(cls, 'sensor_msgs/msg/PointCloud2')
     return _new_cloud(target, header, int(height), int(width), layout, point_step, dense, fill)
 
 
 # ---- depth_image_proc ---------------------------------------------------------------
-
-_COLOUR_OFFSETS = {  # encoding -> (red, green, blue) byte offsets, as depth_image_proc
-    'rgb8': (0, 1, 2), 'rgba8': (0, 1, 2), 'bgr8': (2, 1, 0), 'bgra8': (2, 1, 0),
-    'mono8': (0, 0, 0),
-}
-
 
 def depth_to_pointcloud2(depth_msg, camera_info_msg, rgb_msg=None, cls=None):
     """Organised cloud (height, width of the depth image) identical to depth_image_proc's
@@ -239,41 +281,31 @@ def depth_to_pointcloud2(depth_msg, camera_info_msg, rgb_msg=None, cls=None):
         x = (u - center_x) * depth * constant_x
         y = (v - center_y) * depth * constant_y
 
-    rgb = None
+    bgr0 = None
     if rgb_msg is not None:
         if (int(rgb_msg.width), int(rgb_msg.height)) != (w, h):
             raise MessageFormatError(
                 f'rgb Image is {rgb_msg.width} x {rgb_msg.height}, expected the depth size {w} x {h}')
-        if rgb_msg.encoding in _COLOUR_OFFSETS:
-            img = image_to_numpy(rgb_msg)
-            if img.ndim == 2:
-                img = img[..., None]
-            r, g, b = _COLOUR_OFFSETS[rgb_msg.encoding]
-            rgb = (img[..., r], img[..., g], img[..., b])
-        else:
-            img = image_to_rgb(rgb_msg)
-            rgb = (img[..., 0], img[..., 1], img[..., 2])
+        if rgb_msg.encoding in _TO_BGRA:  # read at depth_image_proc's channel offsets
+            bgr0 = _bgr0(image_to_numpy(rgb_msg), rgb_msg.encoding)
+        else:  # depth_image_proc converts other encodings to rgb8 first (cv_bridge)
+            bgr0 = _bgr0(image_to_rgb(rgb_msg), 'rgb8')
 
     layout = [('x', 0, FLOAT32), ('y', 4, FLOAT32), ('z', 8, FLOAT32)]
-    if rgb is not None:
+    if bgr0 is not None:
         layout.append(('rgb', 16, FLOAT32))
-    point_step = 32 if rgb is not None else 16
-    invalid = ~valid
+    point_step = 32 if bgr0 is not None else 16
+
+    xyz = np.empty((h, w, 3), '<f4')
+    nan = np.float32(np.nan)
+    all_valid = bool(valid.all())
+    for i, c in enumerate((x, y, z)):
+        xyz[..., i] = c if all_valid else np.where(valid, c, nan)
 
     def fill(rows):
-        f32 = rows.view(np.float32).reshape(h, w, point_step // 4)
-        f32[..., 0] = x
-        f32[..., 1] = y
-        f32[..., 2] = z
-        if invalid.any():
-            f32[..., 0:3][invalid] = np.nan
-        if rgb is not None:
-            b8 = rows.reshape(h, w, point_step)
-            little = 19 if _NATIVE_BIG else 16
-            step = -1 if _NATIVE_BIG else 1
-            b8[..., little] = rgb[2]
-            b8[..., little + step] = rgb[1]
-            b8[..., little + 2 * step] = rgb[0]
+        _write_xyz(rows, xyz.reshape(-1, 3))
+        if bgr0 is not None:
+            _write_rgb(rows, 16, bgr0)
 
     target = resolve_target(cls, 'sensor_msgs/msg/PointCloud2')
     header = make_header(stamp_to_ns(depth_msg.header.stamp), depth_msg.header.frame_id, target)

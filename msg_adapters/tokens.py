@@ -12,7 +12,7 @@ import numpy as np
 
 from .classes import as_uint8, build, coerce_header, msg_class, resolve_target, to_uint8_field
 from .errors import MessageFormatError
-from .pointcloud import FLOAT32, _NATIVE_BIG
+from .pointcloud import FLOAT32
 
 TOKEN_FIELD = 'token'
 
@@ -24,7 +24,7 @@ def tokens_to_msg(tokens, header=None, cls=None):
         raise ValueError(f'tokens shape is {arr.shape}, expected (views, tokens, channels) > 0')
     if not np.issubdtype(arr.dtype, np.floating):
         raise ValueError(f'tokens dtype is {arr.dtype}, expected float32')
-    arr = np.ascontiguousarray(arr, dtype=np.float32)
+    arr = np.ascontiguousarray(arr, dtype='<f4')
     V, T, C = arr.shape
     target = resolve_target(cls, 'sensor_msgs/msg/PointCloud2')
     PointField = msg_class(target, 'sensor_msgs/msg/PointField')
@@ -33,7 +33,7 @@ def tokens_to_msg(tokens, header=None, cls=None):
         header=coerce_header(header, target),
         height=V, width=T,
         fields=[PointField(name=TOKEN_FIELD, offset=0, datatype=FLOAT32, count=C)],
-        is_bigendian=_NATIVE_BIG, point_step=4 * C, row_step=4 * C * T,
+        is_bigendian=False, point_step=4 * C, row_step=4 * C * T,
         data=to_uint8_field(arr, target),
         is_dense=bool(np.isfinite(arr).all()))
 

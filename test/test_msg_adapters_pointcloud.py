@@ -345,3 +345,29 @@ def test_depth_to_pointcloud2_rejects_mismatches(fam):
         ma.depth_to_pointcloud2(small, cam_info(fam, 5, 4))
     with pytest.raises(MessageFormatError, match='CameraInfo.p has fx=0.0'):
         ma.depth_to_pointcloud2(depth, cam_info(fam, 6, 4, p=np.zeros(12)))
+
+
+def test_numpy_fallbacks_match_the_cv2_paths(monkeypatch):
+    """Without OpenCV the channel shuffles fall back to numpy, with the same bytes."""
+    import msg_adapters.image as image_mod
+    import msg_adapters.pointcloud as pc_mod
+    pts, cols = sample_points(23)
+    h, w = 3, 4
+    raw = make_depth('16UC1', h, w)
+    depth = ma.numpy_to_image(raw, '16UC1')
+    info = cam_info('rclpy', w, h)
+    images = {e: ma.numpy_to_image(np.random.default_rng(8).integers(0, 256, (h, w, ma.encoding_info(e)[1]),
+                                                                     dtype=np.uint8).squeeze(), e)
+              for e in ('rgb8', 'bgr8', 'rgba8', 'bgra8', 'mono8')}
+
+    def outputs():
+        out = [bytes(ma.points_to_pointcloud2(pts, cols).data)]
+        for m in images.values():
+            out.append(bytes(ma.depth_to_pointcloud2(depth, info, m).data))
+            out.append(ma.image_to_rgb(m).tobytes())
+        return out
+
+    with_cv2 = outputs()
+    monkeypatch.setattr(pc_mod, '_cv2', lambda: None)
+    monkeypatch.setattr(image_mod, '_cv2', lambda: None)
+    assert outputs() == with_cv2
