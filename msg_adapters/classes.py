@@ -212,8 +212,8 @@ def make_header(stamp_ns: int = 0, frame_id: str = '', cls=None):
 
 
 def coerce_header(header, cls):
-    """``header`` as a Header of ``cls``'s family: used as is when it already is one,
-    else copied field by field (e.g. a rosbags header into an rclpy message)."""
+    """``header`` as a Header of ``cls``'s family: used as is (shared, not copied) when
+    it already is one, else copied field by field (e.g. rosbags header into rclpy)."""
     Header = msg_class(cls, 'std_msgs/msg/Header')
     if header is None:
         return make_header(0, '', Header)
@@ -230,9 +230,9 @@ def as_uint8(data, what: str = 'data') -> np.ndarray:
     """1-D uint8 view of a message's uint8[] field: array.array (rclpy), ndarray
     (rosbags), bytes/bytearray/memoryview; lists are copied."""
     if isinstance(data, np.ndarray):
+        if not data.flags.c_contiguous:
+            data = np.ascontiguousarray(data)  # a hand-made strided view; never from a reader
         if data.dtype != np.uint8 or data.ndim != 1:
-            if not data.flags.c_contiguous:
-                raise MessageFormatError(f'{what} is a non-contiguous {data.dtype} array')
             data = data.reshape(-1).view(np.uint8)
         return data
     if isinstance(data, (bytes, bytearray, memoryview, array.array)):
@@ -252,7 +252,7 @@ def uint8_buffer(nbytes: int, like) -> tuple[object, np.ndarray]:
     element by element (~60 ms per MB). For rosbags it is the numpy array itself.
     """
     if family(like) == RCLPY:
-        buf = array.array('B', bytes(nbytes))
+        buf = array.array('B', [0]) * nbytes  # fastest way to a zeroed array.array
         return buf, np.frombuffer(buf, dtype=np.uint8)
     arr = np.zeros(nbytes, dtype=np.uint8)
     return arr, arr

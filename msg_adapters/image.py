@@ -6,6 +6,7 @@ order); they share memory with the message. Big-endian data is converted to nati
 
 from __future__ import annotations
 
+import functools
 import re
 import sys
 
@@ -117,6 +118,15 @@ def image_to_rgb(msg) -> np.ndarray:
 _MM = np.float32(0.001)
 
 
+@functools.lru_cache(maxsize=1)
+def _mm_table() -> np.ndarray:
+    """float32 metres for every uint16 millimetre value, NaN for 0: one lookup per
+    pixel is ~2x faster than convert, scale and mask."""
+    table = np.arange(65536, dtype=np.float32) * _MM  # depth_image_proc's depth * 0.001f
+    table[0] = np.nan
+    return table
+
+
 def depth_to_metres(msg) -> np.ndarray:
     """float32 (H,W) metres with NaN for invalid pixels, per REP 118:
     16UC1 in millimetres (0 invalid), 32FC1 in metres (NaN, Inf and <= 0 invalid)."""
@@ -126,10 +136,7 @@ def depth_to_metres(msg) -> np.ndarray:
             'for a depth image (REP 118)')
     raw = image_to_numpy(msg)
     if msg.encoding == '16UC1':
-        out = raw.astype(np.float32)
-        out *= _MM  # same float32 product as depth_image_proc's depth * 0.001f
-        out[raw == 0] = np.nan
-        return out
+        return np.take(_mm_table(), raw)
     out = np.array(raw, dtype=np.float32, copy=True)
     with np.errstate(invalid='ignore'):
         bad = ~(out > 0) | np.isinf(out)

@@ -9,14 +9,13 @@ the last used byte (naturally aligned) and point_step is rounded up to 16.
 
 from __future__ import annotations
 
-import array
 import sys
 
 import numpy as np
 
 from .camera_info import camera_info_to_projection
-from .classes import (RCLPY, as_uint8, build, coerce_header, family, make_header, msg_class,
-                      resolve_target, stamp_to_ns)
+from .classes import (as_uint8, build, coerce_header, make_header, msg_class, resolve_target,
+                      stamp_to_ns, uint8_buffer)
 from .errors import MessageFormatError
 from .image import image_to_numpy, image_to_rgb
 
@@ -140,11 +139,7 @@ def _new_cloud(target, header, height, width, layout, point_step, is_dense, fill
     """Allocate data for ``height * width`` points, let ``fill(uint8 (N, point_step))``
     write it in place, and build the message."""
     n = height * width
-    if family(target) == RCLPY:
-        buf = array.array('B', [0]) * (n * point_step)  # fastest zeroed array.array
-        view = np.frombuffer(buf, dtype=np.uint8)
-    else:
-        buf = view = np.zeros(n * point_step, dtype=np.uint8)
+    buf, view = uint8_buffer(n * point_step, target)
     if n:
         fill(view.reshape(n, point_step))
     del view  # release the export so the array.array stays resizable

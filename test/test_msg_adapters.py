@@ -3,6 +3,7 @@ on rclpy and rosbags message objects alike."""
 
 import array
 import math
+import os
 import subprocess
 import sys
 
@@ -458,4 +459,5 @@ def test_importing_msg_adapters_imports_no_ros():
     code = ('import sys, msg_adapters; '
             'bad = [m for m in ("rclpy", "sensor_msgs", "rosbags") if m in sys.modules]; '
             'assert not bad, bad')
-    subprocess.run([sys.executable, '-c', code], check=True)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    subprocess.run([sys.executable, '-c', code], check=True, cwd=root)

@@ -371,3 +371,46 @@ def test_numpy_fallbacks_match_the_cv2_paths(monkeypatch):
     monkeypatch.setattr(pc_mod, '_cv2', lambda: None)
     monkeypatch.setattr(image_mod, '_cv2', lambda: None)
     assert outputs() == with_cv2
+
+
+def test_depth_to_pointcloud2_same_bytes_from_rclpy_and_rosbags_inputs():
+    h, w = 4, 6
+    raw = make_depth('32FC1', h, w, seed=9)
+    pix = np.random.default_rng(10).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    clouds = []
+    for fam in FAMILIES:
+        Image = cls_of(fam, 'sensor_msgs/msg/Image')
+        header = ma.make_header(123, 'cam', Image)
+        depth = ma.numpy_to_image(raw, '32FC1', header=header, cls=Image)
+        rgb = ma.numpy_to_image(pix, 'bgr8', header=header, cls=Image)
+        clouds.append(ma.depth_to_pointcloud2(depth, cam_info(fam, w, h), rgb, cls=cls_of(fam, PC2)))
+    assert canonical_cdr(clouds[0], PC2) == canonical_cdr(clouds[1], PC2)
+
+
+def test_rclpy_field_checks_accept_every_built_message():
+    """With ROS_PYTHON_CHECK_FIELDS=1 rosidl asserts every field's type on assignment."""
+    import os
+    import subprocess
+    import sys
+    code = '''
+import numpy as np, msg_adapters as ma
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import Image
+assert Image()._check_fields
+h = ma.make_header(1, 'f')
+K = np.array([[500., 0, 2], [0, 500, 2], [0, 0, 1]])
+msgs = [ma.numpy_to_image(np.zeros((4, 5, 3), np.uint8), 'rgb8', h),
+        ma.numpy_to_image(np.zeros((4, 5), np.uint16), '16UC1', h),
+        ma.intrinsics_to_camera_info(K, 5, 4, h),
+        ma.points_to_pointcloud2(np.zeros((4, 5, 3)), np.zeros((4, 5, 3), np.uint8), h, organized=True,
+                                 extra_fields={'confidence': np.ones((4, 5), np.float32)}),
+        ma.tokens_to_msg(np.zeros((2, 3, 4), np.float32), h)]
+msgs.append(ma.depth_to_pointcloud2(msgs[1], msgs[2], msgs[0]))
+from geometry_msgs.msg import Pose, PoseStamped, Transform, TransformStamped
+msgs += [ma.matrix_to_pose(np.eye(4), c, h) for c in (Pose, PoseStamped, Transform, TransformStamped)]
+for m in msgs:
+    serialize_message(m)
+'''
+    env = dict(os.environ, ROS_PYTHON_CHECK_FIELDS='1')
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    subprocess.run([sys.executable, '-c', code], check=True, env=env, cwd=root)
