@@ -154,7 +154,9 @@ def test_stereo_rig_is_rectified():
         off = T0[:3, :3].T @ (T1[:3, 3] - T0[:3, 3])  # baseline in camera-0 frame
         assert 0.05 <= off[0] <= 0.12
         assert np.abs(off[1:]).max() < 1e-9
-    assert found >= 3
+        if found == 4:
+            break
+    assert found == 4
 
 
 def test_bad_arguments_raise_value_error():
@@ -240,3 +242,29 @@ def test_scanlines_and_dense():
     dense = simulate_depth_sensor(d, s['rgb'][0], np.random.default_rng(2), 'dense')
     assert np.isfinite(dense).all()
     assert np.median(np.abs(dense - d) / d) < 0.003
+
+
+def test_views_of_a_sample_overlap():
+    """Every view sees mostly what lies inside view 0's frustum (all look at one region)."""
+    fr = []
+    for seed in range(40):
+        n = 2 + seed % 4
+        s = sample_views(seed, n, 32, 24)
+        for i in range(1, n):
+            pts = _backproject(s['depth'][i].astype(float), s['K'][i], s['cam_to_world'][i])
+            u, v, z = _project(pts, s['K'][0], s['cam_to_world'][0])
+            fr.append(np.mean((z > 0) & (u >= -0.5) & (u < 31.5) & (v >= -0.5) & (v < 23.5)))
+    fr = np.array(fr)
+    assert np.median(fr) > 0.6
+    assert np.mean(fr < 0.1) < 0.05
+
+
+def test_cameras_stand_in_free_space():
+    from magp_ros.synth.scenes import inside_any
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        scene = sample_scene(rng)
+        K, T, rig = sample_rig(rng, scene, 1 + seed % 8, 32, 24)
+        for eye in T[:, :3, 3]:
+            assert np.all(eye > scene.room_lo) and np.all(eye < scene.room_hi)
+            assert not inside_any(scene, eye), (seed, rig)

@@ -336,7 +336,8 @@ def render(scene, K, cam_to_world, width, height, rng=None, rgb_noise=0.0):
     albedo = texture(scene, mat, local)
     lam = np.maximum(normal @ scene.light_dir.astype(np.float32), 0)
     if scene.shadow is None:
-        scene.shadow = shadow_map(scene)
+        # Texels about as fine as the image's pixels; built once, shared by all views.
+        scene.shadow = shadow_map(scene, int(np.clip(1.25 * max(width, height), 48, 384)))
     lam *= 1 - _shadow(scene.shadow, pts, normal)
     shade = np.float32(scene.ambient) + np.float32(scene.diffuse) * lam
     lin = albedo * shade[:, None]

@@ -48,32 +48,56 @@ def _first_hit(scene, o, d):
     return best
 
 
-def _valid(scene, eye, target):
+def _valid(scene, eye, target, sight=True):
     margin = 0.05 * scene.scale
     if np.any(eye <= scene.room_lo + margin) or np.any(eye >= scene.room_hi - margin):
         return False
     if inside_any(scene, eye, margin=0.02 * scene.scale):
         return False
+    if not sight:
+        return True
     dist = np.linalg.norm(target - eye)
     # The target must not be hidden right behind something close to the camera.
     return _first_hit(scene, eye, (target - eye) / dist) > 0.6 * dist
 
 
-def _place(rng, scene, target, dist_range, elev_deg, az_range, roll_std, tries=60):
-    """Sample an eye position around `target`; shrink distance if the room is too tight."""
+FALLBACKS = [0]  # count of placements that gave up (for diagnostics)
+
+
+def _place(rng, scene, target, dist_range, elev_deg, az_range, roll_std, tries=60,
+           offset=None):
+    """Sample a camera looking at `target`; shrink distance if the room is too tight.
+
+    `offset` (3,) in the camera frame, if given, must be a valid eye position too (the
+    second camera of a stereo pair). Returns cam_to_world (4,4).
+    """
     for i in range(tries):
+        # Late tries: closer, and line of sight no longer required.
         shrink = 0.97 ** i
         dist = rng.uniform(*dist_range) * shrink
         el = np.radians(rng.uniform(*elev_deg))
-        az = rng.uniform(*az_range)
+        # Widen the azimuth range as tries fail (a ring camera may drift off its slot).
+        a0, a1 = az_range
+        grow = np.radians(3.0) * i if a1 - a0 < 2 * np.pi else 0.0
+        az = rng.uniform(a0 - grow, a1 + grow)
         eye = target + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
                                         np.sin(el)])
-        if _valid(scene, eye, target):
-            return look_at(eye, target, rng.normal(0.0, roll_std))
-    # Last resort: straight above the target, which is always inside a closed scene.
-    eye = target + np.array([0.0, -0.05, 1.0]) * min(dist_range[0],
-                                                     0.5 * (scene.room_hi[2] - target[2]))
-    return look_at(eye, target)
+        sight = i < tries * 2 // 3
+        T = look_at(eye, target, rng.normal(0.0, roll_std))
+        if _valid(scene, eye, target, sight) and (
+                offset is None or _valid(scene, T[:3, :3] @ offset + eye, target, sight)):
+            return T
+    FALLBACKS[0] += 1
+    # Last resort: any free point of the enclosure at about the wanted distance.
+    cand = rng.uniform(scene.room_lo, scene.room_hi, (400, 3))
+    want = float(np.mean(dist_range))
+    cand = cand[np.argsort(np.abs(np.linalg.norm(cand - target, axis=1) - want))]
+    for eye in cand:
+        if np.linalg.norm(eye - target) > 0.05 and _valid(scene, eye, target, False) and (
+                offset is None or _valid(scene, look_at(eye, target)[:3, :3] @ offset + eye,
+                                         target, False)):
+            return look_at(eye, target)
+    raise RuntimeError(f'no free camera position found in this {scene.kind} scene')
 
 
 def _target(rng, scene, spread=0.3):
@@ -81,33 +105,69 @@ def _target(rng, scene, spread=0.3):
         [1.0, 1.0, 0.3])
 
 
-def _wrist_target(rng, scene):
-    # Wrist cameras look at an object near the focus when there is one.
-    near = [o['centre'] for o in scene.objects
-            if np.linalg.norm(o['centre'] - scene.focus) < 1.2 * scene.focus_radius]
-    if near and rng.random() < 0.7:
-        return near[int(rng.integers(len(near)))] + rng.normal(0, 0.02 * scene.scale, 3)
-    return _target(rng, scene, 0.5)
+def _in_view(p, ref, frac=0.8):
+    """True if world point p projects into the central `frac` of reference view (K,T,w,h)."""
+    K, T, w, h = ref
+    c = T[:3, :3].T @ (p - T[:3, 3])
+    if c[2] <= 0:
+        return False
+    u, v = (K @ c)[:2] / c[2]
+    m = (1 - frac) / 2
+    return m * w <= u <= (1 - m) * w and m * h <= v <= (1 - m) * h
 
 
-def _head(rng, scene):
+def _wrist_target(rng, scene, anchor, ref):
+    """Target point and its object's radius for a wrist camera.
+
+    An object near `anchor` (the reference view's look-at point) when there is one, else a
+    point near it; with a reference view, the target must lie well inside it, so the views
+    overlap.
+    """
+    near = [o for o in scene.objects
+            if np.linalg.norm(o['centre'] - anchor) < 0.6 * scene.focus_radius]
+    for _ in range(20):
+        if near and rng.random() < 0.7:
+            o = near[int(rng.integers(len(near)))]
+            p, rad = o['centre'] + rng.normal(0, 0.01 * scene.scale, 3), 0.5 * float(o['size'].max())
+        else:
+            p, rad = anchor + rng.uniform(-1, 1, 3) * 0.3 * scene.focus_radius * np.array(
+                [1.0, 1.0, 0.3]), 0.0
+        if ref is None or _in_view(p, ref):
+            return p, rad
+    return anchor, 0.0
+
+
+def _head(rng, scene, offset=None):
+    """Head camera cam_to_world and the point it looks at."""
     c = scene.cam
-    return _place(rng, scene, _target(rng, scene), c['head'], c['elev'], c['az'], 0.03)
+    target = _target(rng, scene)
+    return _place(rng, scene, target, c['head'], c['elev'], c['az'], 0.03, offset=offset), target
 
 
-def _wrist(rng, scene):
+def _wrist(rng, scene, anchor, ref):
     c = scene.cam
     el = (max(c['elev'][0], 10.0), min(c['elev'][1] + 10.0, 88.0))
-    return _place(rng, scene, _wrist_target(rng, scene), c['wrist'], el, c['az'], 0.6)
+    target, rad = _wrist_target(rng, scene, anchor, ref)
+    # Distances are from the object's surface, roughly.
+    dist = (c['wrist'][0] + rad, c['wrist'][1] + rad)
+    az = c['az']
+    if ref is not None:
+        # Same side as the reference camera, as a robot's head and wrist are.
+        e = ref[1][:3, 3] - target
+        a = np.arctan2(e[1], e[0])
+        az = (a - np.radians(75), a + np.radians(75))
+    return _place(rng, scene, target, dist, el, az, 0.6), target
 
 
 def _stereo(rng, scene, width, height):
+    """Rectified pair: same K and rotation, right camera offset along the left's x axis."""
     c = scene.cam
     K = intrinsics(rng, width, height, (50.0, 90.0))
-    left = _head(rng, scene)
+    base = np.array([rng.uniform(*c['baseline']), 0.0, 0.0])
+    left, target = _head(rng, scene, offset=base)
     right = left.copy()
-    right[:3, 3] += rng.uniform(*c['baseline']) * left[:3, 0]
-    return [K, K.copy()], [left, right]
+    right[:3, 3] += left[:3, :3] @ base
+    return [K, K.copy()], [left, right], target
 
 
 def _ring(rng, scene, n):
@@ -122,7 +182,7 @@ def _ring(rng, scene, n):
     for az in azs:
         jit = np.radians(5.0)
         Ts.append(_place(rng, scene, target, c['ring'], c['elev'], (az - jit, az + jit), 0.03))
-    return Ts
+    return Ts, target
 
 
 RIGS = ('head', 'wrist', 'head+wrist', 'stereo', 'stereo+wrist', 'ring')
@@ -139,15 +199,21 @@ def sample_rig(rng, scene, n_views, width, height):
         rig = ['head+wrist', 'stereo', 'ring', 'wrist'][int(rng.choice(4, p=[0.3, 0.3, 0.3, 0.1]))]
         if rig == 'stereo' and n_views > 2:
             rig = 'stereo+wrist'
-    Ks, Ts = [], []
+    Ks, Ts, anchor = [], [], scene.focus
     if rig.startswith('stereo'):
-        Ks, Ts = _stereo(rng, scene, width, height)
+        Ks, Ts, anchor = _stereo(rng, scene, width, height)
     elif rig in ('head', 'head+wrist'):
-        Ks, Ts = [intrinsics(rng, width, height)], [_head(rng, scene)]
+        T, anchor = _head(rng, scene)
+        Ks, Ts = [intrinsics(rng, width, height)], [T]
     elif rig == 'ring':
-        Ts = _ring(rng, scene, n_views)
+        Ts, anchor = _ring(rng, scene, n_views)
         Ks = [intrinsics(rng, width, height) for _ in Ts]
     while len(Ts) < n_views:
-        Ks.append(intrinsics(rng, width, height))
-        Ts.append(_wrist(rng, scene))
+        K = intrinsics(rng, width, height)
+        ref = (Ks[0], Ts[0], width, height) if Ts else None
+        T, target = _wrist(rng, scene, anchor, ref)
+        if not Ts:
+            anchor = target  # a wrist-only rig: later views look where the first one does
+        Ks.append(K)
+        Ts.append(T)
     return np.array(Ks), np.array(Ts), rig

@@ -9,6 +9,7 @@ World frame: z up (REP 103), metres.
 """
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -148,6 +149,16 @@ class _Builder:
                 size=2.0 * ext, dims=2.0 * half, yaw=float(yaw)))
         self.prims.append((shape, centre, rot, half, mat, obj))
         return obj
+
+    def inside(self, p, margin=0.0):
+        """True if p lies inside (or within margin of) a primitive added so far."""
+        if not self.prims:
+            return False
+        view = SimpleNamespace(shape=np.array([x[0] for x in self.prims]),
+                               centre=np.array([x[1] for x in self.prims]),
+                               rot=np.array([x[2] for x in self.prims]),
+                               half=np.array([x[3] for x in self.prims]))
+        return inside_any(view, np.asarray(p, float), margin)
 
     def build(self, kind, focus, focus_radius, room_lo, room_hi, cam):
         rng = self.rng
@@ -343,8 +354,12 @@ def _room(rng):
                 b.add(shape, [xy[0], xy[1], half[2]], half, rng.uniform(0, 2 * np.pi),
                       name=SHAPE_NAMES[shape])
                 break
-    focus = np.array([rng.uniform(-0.25, 0.25) * sx, rng.uniform(-0.25, 0.25) * sy,
-                      rng.uniform(0.3, 1.0)])
+    # The cameras' focus: a free point (not inside furniture).
+    for _ in range(50):
+        focus = np.array([rng.uniform(-0.25, 0.25) * sx, rng.uniform(-0.25, 0.25) * sy,
+                          rng.uniform(0.3, 1.0)])
+        if not b.inside(focus, margin=0.05):
+            break
     cam = dict(head=(1.5, 5.0), wrist=(0.5, 1.2), elev=(5, 35), baseline=(0.1, 0.3),
                ring=(1.2, 4.0), az=(-np.pi, np.pi))
     return b.build('room', focus, 0.25 * min(sx, sy) + 0.5, lo, hi, cam)
