@@ -131,8 +131,10 @@ def main(argv=None):
     rcloud = ma.points_to_pointcloud2(pts, cols)
     row('rclpy serialize_message 307200-pt cloud', 'rclpy', lambda: serialize_message(rcloud), rcloud.data)
 
+    load = os.getloadavg()[0]
     print(f'msg_adapters benchmark, {W}x{H}; {platform.processor() or platform.machine()}, '
-          f'{os.cpu_count()} CPUs, numpy {np.__version__}, median of {rep} runs')
+          f'{os.cpu_count()} CPUs, load average {load:.1f} at the end, numpy {np.__version__}, '
+          f'median of {rep} runs (targets judged on the median)')
     print(f'{"operation":46s} {"family":8s} {"median ms":>9s} {"best ms":>8s} {"copy ms":>8s} '
           f'{"ratio":>7s}  target')
     for r in rows:
@@ -144,7 +146,8 @@ def main(argv=None):
     print(f'rclpy Image build speed-up over naive ndarray assignment: {naive_ms / ours_ms:.0f}x')
     if args.json:
         with open(args.json, 'w') as f:
-            json.dump(dict(width=W, height=H, repeat=rep, cpus=os.cpu_count(), numpy=np.__version__,
+            json.dump(dict(width=W, height=H, repeat=rep, cpus=os.cpu_count(), load_average=load,
+                           numpy=np.__version__,
                            results=rows), f, indent=2)
     return 0 if all(r['ok'] is not False for r in rows) else 1
 

@@ -120,7 +120,8 @@ def _bgr0(img, encoding):
         code = _TO_BGRA[encoding]
         out = np.array(img) if code is None else cv2.cvtColor(img, getattr(cv2, code))
         out = out.reshape(-1, 4)
-        out[:, 3] = 0
+        u32 = out.view('<u4')  # explicit byte order: alpha is byte 3 on any host
+        np.bitwise_and(u32, 0x00FFFFFF, out=u32)
         return out
     chans = img.reshape(-1, 1 if img.ndim == 2 else img.shape[2])
     r, g, b = _RGB_CHANNELS[encoding]
