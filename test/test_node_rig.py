@@ -1,0 +1,239 @@
+"""Test-side helpers for the magp_node tests: start the node as its own process (resolved as
+`ros2 run` does) and drive it from this process over DDS with synthetic cameras of known
+metric geometry. Not a test module itself."""
+
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+import msg_adapters as ma
+
+MS = 1_000_000
+
+
+def pose7(T):
+    q = ma.rotation_to_quaternion(T[:3, :3])
+    return [float(v) for v in T[:3, 3]] + [float(v) for v in q]
+
+
+def write_params(path, cameras, scene, extra=''):
+    lines = ['/**:', '  ros__parameters:', f'    cameras: [{", ".join(cameras)}]',
+             '    extrinsics:']
+    for cam, T in zip(cameras, scene['cam_to_world']):
+        lines.append(f'      {cam}: [{", ".join(repr(v) for v in pose7(T))}]')
+    path.write_text('\n'.join(lines) + '\n' + extra)
+    return path
+
+
+class NodeProcess:
+    """magp_node as a separate process; output in ``log_path``."""
+
+    def __init__(self, executable, args, env, log_path):
+        self.log_path = log_path
+        with open(log_path, 'wb') as log:
+            self.proc = subprocess.Popen([executable, *map(str, args)], env=env, stdout=log,
+                                         stderr=subprocess.STDOUT)
+
+    def log(self):
+        return self.log_path.read_text(errors='replace')
+
+    def alive(self):
+        return self.proc.poll() is None
+
+    def stop(self, sig=signal.SIGINT, timeout=20):
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+
+class Rig:
+    """Publishes the cameras' inputs and records every output of the node."""
+
+    def __init__(self, cameras, scene, domain_env=None):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray
+        from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+        self.cameras = list(cameras)
+        self.scene = scene
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(f'magp_test_rig_{os.getpid()}', context=self.context)
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.pubs = {}
+        for cam in self.cameras:
+            self.pubs[cam, 'image'] = self.node.create_publisher(Image, f'/{cam}/image_raw', qos)
+            self.pubs[cam, 'camera_info'] = self.node.create_publisher(
+                CameraInfo, f'/{cam}/camera_info', qos)
+            self.pubs[cam, 'depth'] = self.node.create_publisher(
+                Image, f'/{cam}/depth/image_raw', qos)
+        self.lock = threading.Lock()
+        self.published = {cam: set() for cam in self.cameras}  # every stamp sent, per camera
+        self.received = {}
+        self.diagnostics = []
+        outputs = {'/magp/points': PointCloud2, '/magp/poses': PoseArray,
+                   '/magp/tokens': PointCloud2}
+        for cam in self.cameras:
+            outputs[f'/{cam}/magp/depth'] = Image
+            outputs[f'/{cam}/magp/camera_info'] = CameraInfo
+        self.output_topics = list(outputs)
+        self.subs = [self.node.create_subscription(t, topic, self._recorder(topic), qos)
+                     for topic, t in outputs.items()]
+        self.subs.append(self.node.create_subscription(
+            DiagnosticArray, '/diagnostics', self._on_diag, 10))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+        self.messages = self._build_messages()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - context shut down at teardown
+            pass
+
+    def _recorder(self, topic):
+        def cb(msg):
+            with self.lock:
+                self.received.setdefault(topic, []).append(
+                    (ma.stamp_to_ns(msg.header.stamp), msg, time.monotonic()))
+        return cb
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if status.name.startswith('magp_node'):
+                with self.lock:
+                    self.diagnostics.append(
+                        (time.monotonic(), int.from_bytes(status.level, 'little')
+                     if isinstance(status.level, bytes) else int(status.level), status.message,
+                         {kv.key: kv.value for kv in status.values}))
+
+    def _build_messages(self):
+        s = self.scene
+        out = {}
+        for i, cam in enumerate(self.cameras):
+            frame = f'{cam}_optical'
+            h, w = s['rgb'][i].shape[:2]
+            out[cam, 'image'] = ma.numpy_to_image(s['rgb'][i], 'rgb8',
+                                                  ma.make_header(0, frame))
+            out[cam, 'camera_info'] = ma.intrinsics_to_camera_info(
+                s['K'][i], w, h, header=ma.make_header(0, frame))
+            if i % 2 == 0:  # both REP 118 encodings
+                mm = np.round(s['depth'][i] * 1000).astype(np.uint16)
+                out[cam, 'depth'] = ma.numpy_to_image(mm, '16UC1', ma.make_header(0, frame))
+            else:
+                out[cam, 'depth'] = ma.numpy_to_image(s['depth'][i].astype(np.float32), '32FC1',
+                                                      ma.make_header(0, frame))
+        return out
+
+    # -- driving ------------------------------------------------------------------------------
+
+    def wait_connected(self, node_proc, timeout=120):
+        """Until the node subscribes to every input and publishes every output."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if not node_proc.alive():
+                raise AssertionError(f'magp_node exited early:\n{node_proc.log()}')
+            subs = all(p.get_subscription_count() > 0 for p in self.pubs.values())
+            pubs = all(s.get_publisher_count() > 0 for s in self.subs)
+            if subs and pubs:
+                time.sleep(0.5)  # let discovery settle both ways
+                return
+            time.sleep(0.1)
+        raise AssertionError(f'magp_node never connected:\n{node_proc.log()}')
+
+    def publish(self, stamp_ns, cams=None, kinds=('camera_info', 'image', 'depth'),
+                jitter_ns=2 * MS, replace=None):
+        """One frame: camera k stamped stamp_ns + k * jitter_ns. ``replace``:
+        {(cam, kind): msg} sends that message instead (its stamp is set here)."""
+        stamps = {}
+        for k, cam in enumerate(self.cameras):
+            if cams is not None and cam not in cams:
+                continue
+            st = stamp_ns + k * jitter_ns
+            stamps[cam] = st
+            self.published[cam].add(st)
+            for kind in kinds:
+                msg = (replace or {}).get((cam, kind), self.messages[cam, kind])
+                if msg is None:
+                    continue
+                msg.header.stamp = ma.ns_to_stamp(st)
+                self.pubs[cam, kind].publish(msg)
+        return stamps
+
+    def stream(self, seconds, rate=10.0, until=None, **kw):
+        """Publish frames stamped with the wall clock for ``seconds``, or with ``until``
+        (called with the stamps so far) until it returns True, for at most ``seconds``.
+        Returns the stamps (first camera's)."""
+        stamps = []
+        period = 1.0 / rate
+        t_end = time.monotonic() + seconds
+        nxt = time.monotonic()
+        while time.monotonic() < t_end:
+            st = time.time_ns()
+            self.publish(st, **kw)
+            stamps.append(st)
+            if until is not None and until(stamps):
+                break
+            nxt += period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+        return stamps
+
+    def outputs(self, topic, since=None):
+        with self.lock:
+            items = list(self.received.get(topic, []))
+        if since is not None:
+            items = [x for x in items if x[2] >= since]
+        return items
+
+    def wait_for(self, predicate, timeout=20.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.05)
+        return predicate()
+
+    def stamps_out(self, topic, stamps):
+        """Stamps from ``stamps`` that arrived on ``topic``."""
+        got = {st for st, _, _ in self.outputs(topic)}
+        return [s for s in stamps if s in got]
+
+    def close(self):
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def surface_error(points, scene):
+    """Per point: |depth along the ray - true depth| (m) in the view where it is nearest."""
+    best = np.full(len(points), np.inf)
+    for K, T, d in zip(scene['K'], scene['cam_to_world'], scene['depth']):
+        Tw = np.linalg.inv(T)
+        pc = points @ Tw[:3, :3].T + Tw[:3, 3]
+        z = pc[:, 2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            u = np.round(K[0, 0] * pc[:, 0] / z + K[0, 2])
+            v = np.round(K[1, 1] * pc[:, 1] / z + K[1, 2])
+        ok = (z > 0) & (u >= 0) & (u < d.shape[1]) & (v >= 0) & (v < d.shape[0])
+        err = np.full(len(points), np.inf)
+        err[ok] = np.abs(z[ok] - d[v[ok].astype(int), u[ok].astype(int)])
+        best = np.minimum(best, err)
+    return best
+
+
+def cloud_xyz(msg):
+    a = ma.pointcloud2_to_numpy(msg)
+    return np.stack([a['x'], a['y'], a['z']], -1).astype(np.float64)
