@@ -88,15 +88,15 @@ def simulate_depth_sensor(depth, rgb, rng, mode, density=None, normal=None, K=No
         r = int(rng.integers(1, 4))
         zmax = np.where(valid, z, np.float32(1e6))
         near_min = cv2.erode(zmax, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
-        edge = z > near_min * 1.04 + 0.01
-        edge &= rng.random((h, w)) < rng.uniform(0.7, 1.0)
+        # The threshold grows with the band so that steep but smooth surfaces (a floor seen
+        # at a low angle) do not count as edges.
+        edge = z > near_min * (1.02 + 0.025 * r) + 0.01
         valid &= ~edge
         if rgb is not None:
-            luma = _luma(rgb)
-            thr = rng.uniform(15.0, 35.0)
-            # Dark surfaces return too little light; the drop-off is soft.
-            p_drop = np.clip((thr * 1.5 - luma) / (thr * 1.0), 0, 1)
-            valid &= rng.random((h, w)) >= p_drop
+            # Dark surfaces return too little light; judged over a small window, so the
+            # holes are patches rather than salt and pepper.
+            luma = cv2.blur(_luma(rgb), (5, 5))
+            valid &= luma >= rng.uniform(15.0, 35.0)
         cos = _grazing_cos(z, normal, K)
         valid &= cos > np.cos(np.radians(rng.uniform(72.0, 82.0)))
         valid &= (z >= 0.2) & (z <= rng.uniform(4.0, 8.0))
