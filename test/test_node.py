@@ -49,35 +49,12 @@ def rig(node, scene):
     r.close()
 
 
-def own_stamps(topic, stamps):
-    """The stamps a topic's messages carry for frames ``stamps``: per-camera outputs have
-    their camera's image stamp (the rig stamps camera k k * 2 ms later)."""
-    for k, cam in enumerate(CAMERAS):
-        if topic.startswith(f'/{cam}/'):
-            return [s + k * 2 * MS for s in stamps]
-    return stamps
-
-
-def counts(rig, stamps):
-    return {t: len(rig.stamps_out(t, own_stamps(t, stamps))) for t in rig.output_topics}
-
-
-def stream_until_outputs(rig, count, seconds=60.0, **kw):
-    """Stream frames until ``count`` of them came out on every output topic; their stamps.
-
-    The node processes the newest set and skips what arrives meanwhile, so how many frames
-    that takes depends on the machine's load."""
-    stamps = rig.stream(seconds, until=lambda st: min(counts(rig, st).values()) >= count, **kw)
-    assert min(counts(rig, stamps).values()) >= count, counts(rig, stamps)
-    return stamps
-
-
 def by_stamp(rig, topic, stamps):
     return {st: msg for st, msg, _ in rig.outputs(topic) if st in set(stamps)}
 
 
 def test_outputs_carry_input_stamps_and_frames(rig, scene):
-    stamps = stream_until_outputs(rig, 3)
+    stamps = rig.stream_until_outputs(3)
     head = set(stamps)
     wrist = {s + 2 * MS for s in stamps}  # the rig stamps the second camera 2 ms later
     for topic in rig.output_topics:
@@ -103,7 +80,7 @@ def test_outputs_carry_input_stamps_and_frames(rig, scene):
 
 
 def test_geometry_is_metric_with_depth_given(rig, scene):
-    stamps = stream_until_outputs(rig, 1)
+    stamps = rig.stream_until_outputs(1)
     st = sorted(by_stamp(rig, '/magp/points', stamps))[-1]
     # Fused cloud, both cameras: error in metres against the true surface.
     pts = cloud_xyz(by_stamp(rig, '/magp/points', [st])[st])
@@ -125,7 +102,7 @@ def test_geometry_is_metric_with_depth_given(rig, scene):
 
 def test_depth_withheld_for_one_camera_is_still_metric(rig, scene):
     rig.stream(1.5, replace={('wrist', 'depth'): None})  # depth stream stops: not waited for
-    stamps = stream_until_outputs(rig, 2, replace={('wrist', 'depth'): None})
+    stamps = rig.stream_until_outputs(2, replace={('wrist', 'depth'): None})
     own = [s + 2 * MS for s in stamps]
     depths = by_stamp(rig, '/wrist/magp/depth', own)
     gt = scene['depth'][1]
@@ -154,7 +131,7 @@ def test_camera_going_silent_and_coming_back(rig, scene):
     diags = [d for t, _, _, d in rig.diagnostics if t > t_silent]
     assert diags and float(diags[-1]['input rate /wrist/image_raw (Hz)']) == 0.0
     assert float(diags[-1]['input rate /head/image_raw (Hz)']) > 5
-    stream_until_outputs(rig, 3)
+    rig.stream_until_outputs(3)
 
 
 def test_diagnostics(rig, scene):

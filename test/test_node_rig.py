@@ -61,32 +61,34 @@ class NodeProcess:
 class Rig:
     """Publishes the cameras' inputs and records every output of the node."""
 
-    def __init__(self, cameras, scene, domain_env=None):
+    def __init__(self, cameras, scene, ns=''):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray
         from sensor_msgs.msg import CameraInfo, Image, PointCloud2
         self.cameras = list(cameras)
         self.scene = scene
+        self.ns = ns = ns.rstrip('/')  # the node's namespace (__ns)
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(f'magp_test_rig_{os.getpid()}', context=self.context)
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.pubs = {}
         for cam in self.cameras:
-            self.pubs[cam, 'image'] = self.node.create_publisher(Image, f'/{cam}/image_raw', qos)
+            self.pubs[cam, 'image'] = self.node.create_publisher(
+                Image, f'{ns}/{cam}/image_raw', qos)
             self.pubs[cam, 'camera_info'] = self.node.create_publisher(
-                CameraInfo, f'/{cam}/camera_info', qos)
+                CameraInfo, f'{ns}/{cam}/camera_info', qos)
             self.pubs[cam, 'depth'] = self.node.create_publisher(
-                Image, f'/{cam}/depth/image_raw', qos)
+                Image, f'{ns}/{cam}/depth/image_raw', qos)
         self.lock = threading.Lock()
         self.published = {cam: set() for cam in self.cameras}  # every stamp sent, per camera
         self.received = {}
         self.diagnostics = []
-        outputs = {'/magp/points': PointCloud2, '/magp/poses': PoseArray,
-                   '/magp/tokens': PointCloud2}
+        outputs = {f'{ns}/magp/points': PointCloud2, f'{ns}/magp/poses': PoseArray,
+                   f'{ns}/magp/tokens': PointCloud2}
         for cam in self.cameras:
-            outputs[f'/{cam}/magp/depth'] = Image
-            outputs[f'/{cam}/magp/camera_info'] = CameraInfo
+            outputs[f'{ns}/{cam}/magp/depth'] = Image
+            outputs[f'{ns}/{cam}/magp/camera_info'] = CameraInfo
         self.output_topics = list(outputs)
         self.subs = [self.node.create_subscription(t, topic, self._recorder(topic), qos)
                      for topic, t in outputs.items()]
@@ -210,6 +212,28 @@ class Rig:
         """Stamps from ``stamps`` that arrived on ``topic``."""
         got = {st for st, _, _ in self.outputs(topic)}
         return [s for s in stamps if s in got]
+
+    def own_stamps(self, topic, stamps, jitter_ns=2 * MS):
+        """The stamps a topic's messages carry for frames ``stamps``: per-camera outputs have
+        their camera's image stamp (camera k is stamped k * jitter later)."""
+        for k, cam in enumerate(self.cameras):
+            if topic.startswith(f'{self.ns}/{cam}/'):
+                return [s + k * jitter_ns for s in stamps]
+        return stamps
+
+    def counts(self, stamps):
+        """Output topic -> how many of the frames ``stamps`` came out on it."""
+        return {t: len(self.stamps_out(t, self.own_stamps(t, stamps)))
+                for t in self.output_topics}
+
+    def stream_until_outputs(self, count, seconds=60.0, **kw):
+        """Stream frames until ``count`` of them came out on every output topic; their
+        stamps. The node processes the newest set and skips what arrives meanwhile, so how
+        many frames that takes depends on the machine's load."""
+        stamps = self.stream(seconds, until=lambda st: min(self.counts(st).values()) >= count,
+                             **kw)
+        assert min(self.counts(stamps).values()) >= count, self.counts(stamps)
+        return stamps
 
     def close(self):
         self.executor.shutdown(timeout_sec=1.0)
