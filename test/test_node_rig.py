@@ -84,6 +84,7 @@ class Rig:
         self.published = {cam: set() for cam in self.cameras}  # every stamp sent, per camera
         self.received = {}
         self.diagnostics = []
+        self.diagnostic_stamps = []  # header stamps (ns) of the node's DiagnosticArrays
         outputs = {f'{ns}/magp/points': PointCloud2, f'{ns}/magp/poses': PoseArray,
                    f'{ns}/magp/tokens': PointCloud2}
         for cam in self.cameras:
@@ -114,6 +115,9 @@ class Rig:
         return cb
 
     def _on_diag(self, msg):
+        if any(s.name.startswith('magp_node') for s in msg.status):
+            with self.lock:
+                self.diagnostic_stamps.append(ma.stamp_to_ns(msg.header.stamp))
         for status in msg.status:
             if status.name.startswith('magp_node'):
                 with self.lock:
