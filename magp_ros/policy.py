@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import threading
 from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -28,6 +29,14 @@ import torch.nn.functional as F
 import msg_adapters
 
 METRIC_CHANNELS = 4  # (x, y, z, depth) in metres, the last channels of a MAGP token
+
+
+class GeoMemory(NamedTuple):
+    """Projected geometry tokens (see ``MetricGrounding.memory``)."""
+    k: torch.Tensor                 # (B, heads, N, dim_head)
+    v: torch.Tensor
+    attn_mask: torch.Tensor | None  # (B,1,1,N) bool, True = attend
+    empty: torch.Tensor | None      # (B,) bool: samples with no view at all
 
 
 class MetricGrounding(nn.Module):
@@ -42,7 +51,8 @@ class MetricGrounding(nn.Module):
 
     forward(h_vl (B,L,Dp), h_geo (B,V,T,Dg) or (B,N,Dg), view_mask (B,V) bool, True = view
     present; None = all present; only with 4-D h_geo) -> (B,L,Dp). A sample whose views are
-    all masked gets no update (exactly ``h_vl``), not NaN.
+    all masked gets no update (exactly ``h_vl``), not NaN. ``memory(h_geo, view_mask)``
+    projects the tokens once for several calls (pass it in place of h_geo).
     """
 
     def __init__(self, dim_policy, dim_geo, heads=8, dim_head=None, metric_channels=METRIC_CHANNELS,
@@ -87,29 +97,47 @@ class MetricGrounding(nn.Module):
             return h_geo, None
         raise ValueError(f'h_geo must be (B,V,T,Dg) or (B,N,Dg), got shape {tuple(h_geo.shape)}')
 
-    def forward(self, h_vl, h_geo, view_mask=None):
-        if h_vl.dim() != 3 or h_vl.shape[-1] != self.dim_policy:
-            raise ValueError(f'h_vl must be (B,L,{self.dim_policy}), got shape {tuple(h_vl.shape)}')
-        if h_geo.shape[0] != h_vl.shape[0] or h_geo.shape[-1] != self.dim_geo:
-            raise ValueError(f'h_geo must be (B,...,{self.dim_geo}) with B={h_vl.shape[0]}, got shape {tuple(h_geo.shape)}')
+    def memory(self, h_geo, view_mask=None):
+        """Keys and values of the geometry tokens, to reuse across calls (a policy that runs
+        several steps per observation, e.g. denoising or action chunks, projects the tokens
+        once): ``mem = ground.memory(h_geo, mask); ground(h_vl, mem)``."""
+        if h_geo.shape[-1] != self.dim_geo:
+            raise ValueError(f'h_geo must be (B,...,{self.dim_geo}), got shape {tuple(h_geo.shape)}')
         g, key_mask = self._flatten(h_geo, view_mask)
-        b, n, _ = g.shape
+        b = g.shape[0]
+        empty = None
+        if key_mask is not None:
+            if bool(key_mask.all()):
+                key_mask = None        # nothing missing: the unmasked (faster) attention
+            else:
+                # whatever fills a missing view (zeros, NaN) must not reach the sums (0 * NaN = NaN)
+                g = g.masked_fill(~key_mask[..., None], 0.0)
+                empty = ~key_mask.any(1)                                                 # (B,)
+                if b == 1 and not bool(empty[0]):
+                    g, key_mask = g[:, key_mask[0]], None     # drop the missing keys outright
+                else:
+                    # an all-masked row would softmax to NaN; let it attend anywhere, then drop it
+                    key_mask = key_mask | empty[:, None]
         m = self.metric_channels
         g = torch.cat([self.norm_geo(g[..., :self.dim_geo - m]), g[..., self.dim_geo - m:]], -1) if m else self.norm_geo(g)
-        hd = self.dim_head
-        q = self.to_q(self.norm_q(h_vl)).view(b, -1, self.heads, hd).transpose(1, 2)       # (B,h,L,d)
-        k, v = self.to_kv(g).view(b, n, 2, self.heads, hd).permute(2, 0, 3, 1, 4)        # (B,h,N,d)
-        attn_mask, empty = None, None
-        if key_mask is not None:
-            empty = ~key_mask.any(1)                                                         # (B,)
-            # an all-masked row would softmax to NaN; let it attend anywhere, then drop it
-            key_mask = key_mask | empty[:, None]
-            attn_mask = key_mask[:, None, None, :]
-        out = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask,
+        k, v = self.to_kv(g).view(b, g.shape[1], 2, self.heads, self.dim_head).permute(2, 0, 3, 1, 4)   # (B,h,N,d)
+        attn_mask = None if key_mask is None else key_mask[:, None, None, :]
+        return GeoMemory(k, v, attn_mask, empty if empty is not None and bool(empty.any()) else None)
+
+    def forward(self, h_vl, h_geo, view_mask=None):
+        """h_vl (B,L,Dp); h_geo (B,V,T,Dg), (B,N,Dg) or a ``memory()``; -> (B,L,Dp)."""
+        if h_vl.dim() != 3 or h_vl.shape[-1] != self.dim_policy:
+            raise ValueError(f'h_vl must be (B,L,{self.dim_policy}), got shape {tuple(h_vl.shape)}')
+        mem = h_geo if isinstance(h_geo, GeoMemory) else self.memory(h_geo, view_mask)
+        b = h_vl.shape[0]
+        if mem.k.shape[0] != b:
+            raise ValueError(f'h_geo has batch {mem.k.shape[0]}, h_vl has {b}')
+        q = self.to_q(self.norm_q(h_vl)).view(b, -1, self.heads, self.dim_head).transpose(1, 2)  # (B,h,L,d)
+        out = F.scaled_dot_product_attention(q, mem.k, mem.v, attn_mask=mem.attn_mask,
                                              dropout_p=self.dropout if self.training else 0.0)
-        out = self.to_out(out.transpose(1, 2).reshape(b, -1, self.heads * hd))
-        if empty is not None and bool(empty.any()):
-            out = out.masked_fill(empty[:, None, None], 0.0)
+        out = self.to_out(out.transpose(1, 2).reshape(b, -1, self.heads * self.dim_head))
+        if mem.empty is not None:
+            out = out.masked_fill(mem.empty[:, None, None], 0.0)
         return h_vl + out
 
 
@@ -126,7 +154,8 @@ class TokenSubscriber:
     returns the newest ``(stamp_ns, tokens, poses)`` or None, from any thread. tokens: torch
     float32 (V,T,C) on ``device`` (its own memory); poses: float64 ndarray (V,4,4) or None.
     The number of views may change from message to message. Malformed messages are logged
-    (throttled) and skipped.
+    (throttled) and skipped. ``frame_id``: the frame of the latest accepted tokens (the node's
+    world_frame, or camera 0's optical frame when it knew no pose).
     """
 
     def __init__(self, node, topic='magp/tokens', poses_topic='magp/poses', callback=None, qos=None,
@@ -145,6 +174,7 @@ class TokenSubscriber:
         self.poses_topic = poses_topic
         self.callback = callback
         self.device = torch.device(device)
+        self.frame_id = None
         self.received = 0       # token messages accepted
         self.rejected = 0       # token or pose messages refused as malformed
         self._lock = threading.Lock()
@@ -183,6 +213,7 @@ class TokenSubscriber:
             return
         tokens = torch.from_numpy(np.array(arr, dtype=np.float32, copy=True)).to(self.device)
         self.received += 1
+        self.frame_id = str(msg.header.frame_id)
         if not self.poses_topic:
             self._emit(stamp, tokens, None)
             return
@@ -238,4 +269,4 @@ class TokenSubscriber:
             self.callback(stamp, tokens, poses)
 
 
-__all__ = ['MetricGrounding', 'TokenSubscriber', 'METRIC_CHANNELS']
+__all__ = ['MetricGrounding', 'GeoMemory', 'TokenSubscriber', 'METRIC_CHANNELS']

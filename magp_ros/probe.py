@@ -1,0 +1,486 @@
+"""Metric probe: do MAGP geometry tokens carry, in metres, what a manipulation policy needs?
+
+    python -m magp_ros.probe            # or: magp_eval --probe
+    python -m magp_ros.probe --save-head magp_ros/weights/probe.safetensors
+
+On held-out synthetic scenes (seeds >= 2e9; MAGP trains on small seeds) with 2 cameras, a
+small head that reads only tokens (MetricGrounding with learnable query tokens, then an MLP)
+learns to predict, for a target object named by a pixel in view 0 (a "click", what a VLM's
+2D grounding or a user gives a policy): its 3D centre, its size (the three edge lengths,
+sorted), and its distance to a second clicked object, all in metres. The same head, with the
+same budget, is trained on each of:
+
+  (a) metric: tokens computed with intrinsics, extrinsics and sensor depth given; centre in
+      the world frame.
+  (b) image only: tokens computed from the images alone (no intrinsics, pose or depth); the
+      Reconstructor's world is then camera 0, so the centre is asked in camera 0's frame.
+  (c) relative: the tokens of (a) with the metric anchor channels divided by the scene's
+      median patch depth, a stand-in for geometry known only up to scale.
+
+Every scene gets a random rigid change of world frame in training (rotation about z, shift),
+so the head has to read positions from the tokens rather than memorise where tables are.
+Tokens are cached under runs/probe/ keyed by the weights' hash, so reruns are cheap.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from magp_ros.policy import METRIC_CHANNELS, MetricGrounding
+
+TRAIN_SEED0 = 2_000_000_000
+TEST_SEED0 = 2_100_000_000
+KINDS = ('tabletop', 'bin', 'shelf', 'room')
+SMALL_KINDS = ('tabletop', 'bin', 'shelf')
+SETTINGS = {
+    'a': 'metric (camera + depth given)',
+    'b': 'image only (metric inputs withheld)',
+    'c': 'relative (tokens of (a), scale-normalised)',
+}
+DEFAULT_PROBE_WEIGHTS = os.path.join(os.path.dirname(__file__), 'weights', 'probe.safetensors')
+
+
+# --------------------------------------------------------------------------- the head
+
+def fourier_uv(uv, n_freq):
+    """(..., 2) normalised image coordinates in [0,1] -> (..., 4*n_freq) sin/cos features."""
+    f = (2.0 ** torch.arange(n_freq, dtype=uv.dtype, device=uv.device)) * math.pi
+    x = uv[..., :, None] * f                                            # (..., 2, n_freq)
+    return torch.cat([x.sin(), x.cos()], -1).flatten(-2)
+
+
+def token_grid(tokens_per_view, aspect=4 / 3):
+    """(rows, cols) of the patch grid for T = 1 + rows*cols tokens, the factorisation nearest
+    `aspect` (image width / height)."""
+    n = int(tokens_per_view) - 1
+    if n < 1:
+        raise ValueError(f'tokens_per_view must be >= 2 (camera token + patches), got {tokens_per_view}')
+    best = min(((r, n // r) for r in range(1, n + 1) if n % r == 0),
+               key=lambda rc: abs(math.log(rc[1] / rc[0] / aspect)))
+    return best
+
+
+class ProbeHead(nn.Module):
+    """Reads geometry tokens (B,V,T,C) and two clicks (B,2,2) in view 0 (normalised u, v) and
+    returns metres: 'centre' (B,3) of object 1 in the tokens' frame, 'centre2' (B,3),
+    'size' (B,3) object 1's edge lengths (descending) and 'distance' (B,) between the two.
+
+    Each token gets its patch position (Fourier features) and a view-0 flag, inserted before
+    the metric anchor channels, so MetricGrounding still sees the anchors in metres."""
+
+    def __init__(self, token_dim, dim=64, heads=4, n_queries=8, layers=2, n_freq=5):
+        super().__init__()
+        self.config = dict(token_dim=int(token_dim), dim=int(dim), heads=int(heads),
+                           n_queries=int(n_queries), layers=int(layers), n_freq=int(n_freq))
+        if n_queries % 2:
+            raise ValueError(f'n_queries must be even (half per clicked object), got {n_queries}')
+        self.n_freq = n_freq
+        geo_dim = token_dim + 4 * n_freq + 1
+        self.queries = nn.Parameter(torch.randn(2, n_queries // 2, dim) * 0.02)
+        self.click = nn.Linear(4 * n_freq, dim)
+        self.ground = nn.ModuleList([MetricGrounding(dim, geo_dim, heads) for _ in range(layers)])
+        self.ffn = nn.ModuleList([nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 2 * dim), nn.GELU(),
+                                                nn.Linear(2 * dim, dim)) for _ in range(layers)])
+        flat = n_queries * dim
+        # a linear path carries positions straight out; the MLP corrects them
+        self.out_lin = nn.Linear(flat, 10)
+        self.out_mlp = nn.Sequential(nn.LayerNorm(flat), nn.Linear(flat, 256), nn.GELU(), nn.Linear(256, 10))
+
+    def geo_features(self, tokens, grid):
+        b, v, t, c = tokens.shape
+        rows, cols = grid
+        if t != 1 + rows * cols:
+            raise ValueError(f'{t} tokens per view do not fit a {rows}x{cols} patch grid + camera token')
+        vv, uu = torch.meshgrid((torch.arange(rows, dtype=tokens.dtype, device=tokens.device) + 0.5) / rows,
+                                (torch.arange(cols, dtype=tokens.dtype, device=tokens.device) + 0.5) / cols,
+                                indexing='ij')
+        pos = fourier_uv(torch.stack([uu, vv], -1).reshape(-1, 2), self.n_freq)    # (N, 4f)
+        pos = torch.cat([torch.zeros_like(pos[:1]), pos], 0)                        # camera token: 0
+        pos = pos[None, None].expand(b, v, t, -1)
+        view0 = torch.zeros(b, v, t, 1, dtype=tokens.dtype, device=tokens.device)
+        view0[:, 0] = 1.0
+        m = METRIC_CHANNELS
+        return torch.cat([tokens[..., :c - m], pos, view0, tokens[..., c - m:]], -1)
+
+    def forward(self, tokens, clicks, grid, view_mask=None):
+        g = self.geo_features(tokens, grid)
+        b = tokens.shape[0]
+        h = self.queries[None] + self.click(fourier_uv(clicks, self.n_freq))[:, :, None]   # (B,2,n/2,D)
+        h = h.reshape(b, -1, h.shape[-1])
+        for ground, ffn in zip(self.ground, self.ffn):
+            h = ground(h, g, view_mask)
+            h = h + ffn(h)
+        y = self.out_lin(h.flatten(1)) + self.out_mlp(h.flatten(1))
+        return {'centre': y[:, 0:3], 'centre2': y[:, 3:6], 'size': y[:, 6:9], 'distance': y[:, 9]}
+
+
+def save_head(head, path, meta):
+    from safetensors.torch import save_file
+
+    md = {'config': json.dumps(head.config), **{k: json.dumps(v) for k, v in meta.items()}}
+    save_file({k: v.detach().contiguous() for k, v in head.state_dict().items()}, path, metadata=md)
+
+
+def load_head(path=None):
+    """-> (ProbeHead in eval mode, metadata dict) from a probe safetensors file."""
+    from safetensors import safe_open
+
+    path = path or DEFAULT_PROBE_WEIGHTS
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f'probe head weights not found: {path} (make them with '
+                                f'`python -m magp_ros.probe --save-head {path}`)')
+    with safe_open(path, framework='pt') as f:
+        md = f.metadata() or {}
+        state = {k: f.get_tensor(k) for k in f.keys()}
+    if 'config' not in md:
+        raise ValueError(f'{path}: no head config in the safetensors metadata; not a probe head file')
+    head = ProbeHead(**json.loads(md['config']))
+    head.load_state_dict(state)
+    meta = {k: json.loads(v) for k, v in md.items() if k != 'config'}
+    return head.eval(), meta
+
+
+# --------------------------------------------------------------------------- data
+
+def _weights_tag(rec, weights):
+    from magp_ros.weights import DEFAULT_WEIGHTS
+
+    if weights == 'random':
+        return 'random'   # untrained, seeded: for development only
+    path = weights or DEFAULT_WEIGHTS
+    h = hashlib.sha256()
+    with open(path, 'rb') as f:
+        for chunk in iter(lambda: f.read(1 << 20), b''):
+            h.update(chunk)
+    return h.hexdigest()[:12]
+
+
+def make_scene(seed, kind, width, height, min_frac):
+    """Synthetic 2-view scene with two clicked objects, or None when fewer than two objects
+    each cover >= min_frac of view 0."""
+    from magp_ros.synth import sample_views
+
+    s = sample_views(seed, 2, width, height, kind)
+    ids = s['object_id'][0]
+    objs = s['objects']
+    counts = np.bincount(ids[ids >= 0].ravel(), minlength=len(objs))
+    ok = np.flatnonzero(counts >= min_frac * width * height)
+    if len(ok) < 2:
+        return None
+    rng = np.random.default_rng([seed, 7])
+    i, j = rng.choice(ok, 2, replace=False)
+
+    def click(o):
+        vs, us = np.nonzero(ids == o)
+        k = int(rng.integers(len(us)))
+        return [(us[k] + 0.5) / width, (vs[k] + 0.5) / height]
+
+    c1, c2 = np.asarray(objs[i]['centre'], float), np.asarray(objs[j]['centre'], float)
+    T0 = s['cam_to_world'][0]
+    return s, dict(
+        seed=int(seed), kind=s['kind'], clicks=np.array([click(i), click(j)], np.float32),
+        centre=c1, centre2=c2, size=np.sort(np.asarray(objs[i]['dims'], float))[::-1].copy(),
+        distance=float(np.linalg.norm(c1 - c2)), cam0=T0, cam_distance=float(np.linalg.norm(c1 - T0[:3, 3])))
+
+
+def compute_tokens(rec, s, seed):
+    from magp_ros.synth import simulate_depth_sensor
+
+    rng = np.random.default_rng([seed, 11])
+    depth = [simulate_depth_sensor(s['depth'][v], s['rgb'][v], rng, 'realistic', normal=s['normal'][v], K=s['K'][v])
+             for v in range(len(s['rgb']))]
+    a = rec(list(s['rgb']), K=list(s['K']), cam_to_world=list(s['cam_to_world']), depth=depth)['tokens']
+    b = rec(list(s['rgb']))['tokens']
+    return a.astype(np.float32), b.astype(np.float32)
+
+
+def build_split(rec, seed0, n, cache_dir, width, height, min_frac, log=print):
+    """n scenes (kinds in turn) from seeds seed0, seed0+1, ... skipping unusable ones."""
+    os.makedirs(cache_dir, exist_ok=True)
+    items, seed, t0, computed = [], seed0, time.perf_counter(), 0
+    while len(items) < n:
+        kind = KINDS[len(items) % len(KINDS)]
+        path = os.path.join(cache_dir, f'{seed}_{kind}.npz')
+        if os.path.isfile(path):
+            z = np.load(path, allow_pickle=False)
+            if z['usable']:
+                items.append({k: z[k] for k in z.files})
+        else:
+            r = make_scene(seed, kind, width, height, min_frac)
+            if r is None:
+                np.savez(path, usable=False)
+            else:
+                s, item = r
+                item['tok_a'], item['tok_b'] = compute_tokens(rec, s, seed)
+                item['usable'] = True
+                np.savez(path, **item)
+                items.append({k: np.asarray(v) for k, v in item.items()})
+                computed += 1
+                if computed % 25 == 0:
+                    log(f'  tokens for {len(items)}/{n} scenes ({time.perf_counter() - t0:.0f} s)')
+        seed += 1
+    return items
+
+
+def stack(items):
+    out = {}
+    for k in items[0]:
+        vals = [it[k] for it in items]
+        out[k] = np.stack(vals) if np.asarray(vals[0]).ndim else np.array(vals)
+    return out
+
+
+def setting_data(d, setting):
+    """Tokens (metric anchors), per-scene anchor divisor and targets in the setting's frame."""
+    n = len(d['seed'])
+    if setting in ('a', 'c'):
+        tok, c1, c2 = d['tok_a'], d['centre'], d['centre2']
+    else:
+        # image only: the tokens' world is camera 0
+        inv = np.linalg.inv(d['cam0'])
+        tok = d['tok_b']
+        c1 = np.einsum('nij,nj->ni', inv[:, :3, :3], d['centre']) + inv[:, :3, 3]
+        c2 = np.einsum('nij,nj->ni', inv[:, :3, :3], d['centre2']) + inv[:, :3, 3]
+    norm = np.ones(n, np.float32)
+    if setting == 'c':
+        norm = np.median(tok[:, :, 1:, -1].reshape(n, -1), axis=1).astype(np.float32)
+    return dict(tokens=torch.from_numpy(np.ascontiguousarray(tok, np.float32)),
+                norm=torch.from_numpy(norm), clicks=torch.from_numpy(d['clicks'].astype(np.float32)),
+                centre=torch.from_numpy(c1.astype(np.float32)), centre2=torch.from_numpy(c2.astype(np.float32)),
+                size=torch.from_numpy(d['size'].astype(np.float32)),
+                distance=torch.from_numpy(d['distance'].astype(np.float32)),
+                cam_distance=torch.from_numpy(d['cam_distance'].astype(np.float32)))
+
+
+def prepare(batch, idx, gen=None):
+    """Batch of scenes idx; with gen, a random rigid change of frame (yaw about z, shift of up
+    to half the median patch depth) applied to anchors and centres. Anchors are then divided
+    by the setting's per-scene divisor."""
+    tok = batch['tokens'][idx].clone()
+    c1, c2 = batch['centre'][idx].clone(), batch['centre2'][idx].clone()
+    m = METRIC_CHANNELS
+    if gen is not None:
+        b = len(idx)
+        a = (torch.rand(b, generator=gen) * 2 - 1) * math.pi
+        R = torch.zeros(b, 3, 3)
+        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = a.cos(), -a.sin(), a.sin(), a.cos()
+        R[:, 2, 2] = 1
+        scale = tok[:, :, 1:, -1].flatten(1).median(1).values
+        t = (torch.rand(b, 3, generator=gen) * 2 - 1) * 0.5 * scale[:, None]
+        xyz = tok[..., -m:-1]
+        tok[..., -m:-1] = torch.einsum('bij,bvtj->bvti', R, xyz) + t[:, None, None]
+        c1 = torch.einsum('bij,bj->bi', R, c1) + t
+        c2 = torch.einsum('bij,bj->bi', R, c2) + t
+    tok[..., -m:] /= batch['norm'][idx][:, None, None, None]
+    return tok, batch['clicks'][idx], dict(centre=c1, centre2=c2, size=batch['size'][idx],
+                                           distance=batch['distance'][idx])
+
+
+def loss_fn(pred, tgt, cam_distance):
+    # errors relative to the camera distance, so tabletops and rooms weigh alike
+    w = 1.0 / cam_distance.clamp(min=0.1)
+    per = ((pred['centre'] - tgt['centre']).abs().sum(1) + (pred['centre2'] - tgt['centre2']).abs().sum(1)
+           + (pred['size'] - tgt['size']).abs().sum(1) + (pred['distance'] - tgt['distance']).abs())
+    return (per * w).mean()
+
+
+def train_head(data, grid, token_dim, steps, batch_size, lr, seed, log=print):
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    head = ProbeHead(token_dim)
+    opt = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=0.01)
+    warm = max(1, steps // 20)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(1.0, s / steps))))
+    n = len(data['norm'])
+    head.train()
+    for step in range(steps):
+        idx = torch.randint(n, (batch_size,), generator=gen)
+        tok, clicks, tgt = prepare(data, idx, gen)
+        loss = loss_fn(head(tok, clicks, grid), tgt, data['cam_distance'][idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(head.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        if (step + 1) % max(1, steps // 4) == 0:
+            log(f'    step {step + 1}/{steps} loss {loss.item():.4f}')
+    return head.eval()
+
+
+@torch.no_grad()
+def evaluate(head, data, grid, kinds):
+    idx = torch.arange(len(data['norm']))
+    tok, clicks, tgt = prepare(data, idx)
+    pred = head(tok, clicks, grid)
+    pos = (pred['centre'] - tgt['centre']).norm(dim=1).numpy()
+    size = (pred['size'] - tgt['size']).abs().mean(1).numpy()
+    dist = (pred['distance'] - tgt['distance']).abs().numpy()
+    rel = pos / data['cam_distance'].numpy()
+    return per_bucket(kinds, pos=pos, size=size, distance=dist, rel=rel)
+
+
+def per_bucket(kinds, **err):
+    kinds = np.asarray(kinds)
+    buckets = {'tabletop/bin/shelf': np.isin(kinds, SMALL_KINDS), 'room': kinds == 'room',
+               'all': np.ones(len(kinds), bool)}
+    out = {}
+    for name, m in buckets.items():
+        if not m.any():
+            continue
+        out[name] = dict(n=int(m.sum()),
+                         position_cm=float(err['pos'][m].mean() * 100),
+                         position_median_cm=float(np.median(err['pos'][m]) * 100),
+                         size_cm=float(err['size'][m].mean() * 100),
+                         distance_cm=float(err['distance'][m].mean() * 100),
+                         position_pct_of_cam_distance=float(err['rel'][m].mean() * 100))
+    return out
+
+
+def prior_baseline(train, test, kinds):
+    """Reference row: predict the training mean per bucket in camera 0's frame (knows nothing
+    about the scene beyond its kind)."""
+    def cam_frame(d):
+        inv = np.linalg.inv(d['cam0'])
+        return np.einsum('nij,nj->ni', inv[:, :3, :3], d['centre']) + inv[:, :3, 3]
+
+    trk, tek = np.isin(train['kind'], SMALL_KINDS), np.isin(test['kind'], SMALL_KINDS)
+    ctr, cte = cam_frame(train), cam_frame(test)
+    pos, size, dist = np.zeros(len(tek)), np.zeros(len(tek)), np.zeros(len(tek))
+    for flag in (True, False):
+        mtr, mte = trk == flag, tek == flag
+        if not mte.any():
+            continue
+        pos[mte] = np.linalg.norm(cte[mte] - ctr[mtr].mean(0), axis=1)
+        size[mte] = np.abs(test['size'][mte] - train['size'][mtr].mean(0)).mean(1)
+        dist[mte] = np.abs(test['distance'][mte] - train['distance'][mtr].mean())
+    return per_bucket(kinds, pos=pos, size=size, distance=dist, rel=pos / test['cam_distance'])
+
+
+# --------------------------------------------------------------------------- report
+
+def markdown(results, meta):
+    lines = ['| setting | scenes | position error (cm) | size error (cm) | distance error (cm) | position / camera distance |',
+             '|---|---|---|---|---|---|']
+    names = dict(SETTINGS, prior='reference: training mean per bucket (no tokens)')
+    for key in ('a', 'b', 'c', 'prior'):
+        if key not in results:
+            continue
+        for bucket, r in results[key].items():
+            if bucket == 'all':
+                continue
+            lines.append(f'| ({key}) {names[key]} | {bucket} ({r["n"]}) | {r["position_cm"]:.1f} | '
+                         f'{r["size_cm"]:.1f} | {r["distance_cm"]:.1f} | {r["position_pct_of_cam_distance"]:.1f}% |')
+    return '\n'.join(lines)
+
+
+def verdict(results):
+    a, b, c = (results[k]['all'] for k in 'abc')
+    checks = {
+        'position: (b) / (a) >= 2': b['position_cm'] / a['position_cm'],
+        'position: (c) / (a) >= 2': c['position_cm'] / a['position_cm'],
+        'size: (b) / (a) >= 2': b['size_cm'] / a['size_cm'],
+        'size: (c) / (a) >= 2': c['size_cm'] / a['size_cm'],
+    }
+    out = {k: dict(value=float(v), met=bool(v >= 2.0)) for k, v in checks.items()}
+    out['(a) position < 10% of camera distance'] = dict(
+        value=float(a['position_pct_of_cam_distance']), met=bool(a['position_pct_of_cam_distance'] < 10.0))
+    for bucket in ('tabletop/bin/shelf', 'room'):
+        if bucket in results['a']:
+            v = results['a'][bucket]['position_pct_of_cam_distance']
+            out[f'(a) position < 10% of camera distance, {bucket}'] = dict(value=float(v), met=bool(v < 10.0))
+    return out
+
+
+def run(args, log=print):
+    torch.set_num_threads(int(args.threads))
+    from magp_ros.reconstructor import Reconstructor
+
+    t0 = time.perf_counter()
+    torch.manual_seed(0)  # only matters for weights='random'
+    rec = Reconstructor(weights=args.weights, num_threads=args.threads)
+    w_in, h_in = rec.input_size
+    grid = (h_in // rec.cfg.patch, w_in // rec.cfg.patch)
+    tag = f'{_weights_tag(rec, args.weights)}_{args.width}x{args.height}_r{rec.resolution}'
+    cache = os.path.join(args.cache, tag)
+    log(f'probe: weights {args.weights or "shipped"} ({tag}), {args.train} train / {args.test} test scenes, '
+        f'{args.width}x{args.height}, model {w_in}x{h_in}, {rec.tokens_per_view} tokens/view x {rec.token_dim} ch')
+    train = stack(build_split(rec, TRAIN_SEED0, args.train, os.path.join(cache, 'train'),
+                              args.width, args.height, args.min_frac, log))
+    test = stack(build_split(rec, TEST_SEED0, args.test, os.path.join(cache, 'test'),
+                             args.width, args.height, args.min_frac, log))
+    t_tokens = time.perf_counter() - t0
+    log(f'  tokens ready ({t_tokens:.0f} s)')
+
+    results, heads = {}, {}
+    for key in 'abc':
+        log(f'  training head on ({key}) {SETTINGS[key]}')
+        head = train_head(setting_data(train, key), grid, rec.token_dim, args.steps, args.batch, args.lr, args.seed, log)
+        results[key] = evaluate(head, setting_data(test, key), grid, test['kind'])
+        heads[key] = head
+    results['prior'] = prior_baseline(train, test, test['kind'])
+
+    meta = dict(weights=args.weights or 'shipped', weights_tag=tag, train_scenes=args.train, test_scenes=args.test,
+                train_seeds=f'{TRAIN_SEED0}..', test_seeds=f'{TEST_SEED0}..', image=[args.width, args.height],
+                model_input=[w_in, h_in], grid=list(grid), steps=args.steps, batch=args.batch, lr=args.lr,
+                min_frac=args.min_frac, seconds_tokens=round(t_tokens, 1),
+                seconds_total=round(time.perf_counter() - t0, 1), threads=args.threads)
+    report = dict(meta=meta, settings=SETTINGS, results=results, targets=verdict(results))
+    if args.out:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out, 'w') as f:
+            json.dump(report, f, indent=2)
+    if args.save_head:
+        save_head(heads['a'], args.save_head, dict(
+            setting=SETTINGS['a'], grid=list(grid), token_dim=rec.token_dim, weights_tag=tag,
+            test_results=results['a']))
+    table = markdown(results, meta)
+    log('')
+    log(table)
+    log('')
+    for name, r in report['targets'].items():
+        log(f'  {"met " if r["met"] else "MISSED"}  {name}: {r["value"]:.2f}')
+    log(f'  ({meta["seconds_total"]:.0f} s in all, {meta["seconds_tokens"]:.0f} s of it tokens; '
+        f'json: {args.out})')
+    return report
+
+
+def add_arguments(p):
+    p.add_argument('--weights', default=None, help='MAGP weights (default: shipped)')
+    p.add_argument('--train', type=int, default=300, help='training scenes (default 300)')
+    p.add_argument('--test', type=int, default=100, help='test scenes (default 100)')
+    p.add_argument('--width', type=int, default=192)
+    p.add_argument('--height', type=int, default=144)
+    p.add_argument('--min-frac', type=float, default=0.01,
+                   help='a clicked object covers at least this fraction of view 0 (default 0.01)')
+    p.add_argument('--steps', type=int, default=2000)
+    p.add_argument('--batch', type=int, default=32)
+    p.add_argument('--lr', type=float, default=2e-3)
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--threads', type=int, default=1)
+    p.add_argument('--cache', default=os.path.join('runs', 'probe'), help='token cache folder')
+    p.add_argument('--out', default=os.path.join('runs', 'probe', 'probe.json'), help='JSON report')
+    p.add_argument('--save-head', default=None, metavar='PATH',
+                   help="save the head trained on (a) (what magp_policy_example loads)")
+    return p
+
+
+def main(argv=None):
+    p = add_arguments(argparse.ArgumentParser(prog='python -m magp_ros.probe', description=__doc__.split('\n')[0]))
+    args = p.parse_args(argv)
+    run(args)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,156 @@
+"""MetricGrounding: identity at init, view masks, gradients; the probe head's plumbing."""
+import math
+
+import pytest
+import torch
+
+from magp_ros.policy import METRIC_CHANNELS, MetricGrounding
+from magp_ros.probe import ProbeHead, fourier_uv, load_head, save_head, token_grid
+
+torch.set_num_threads(1)
+
+
+def _inputs(b=3, l=16, dp=64, v=2, t=13, dg=36, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(b, l, dp, generator=g), torch.randn(b, v, t, dg, generator=g)
+
+
+def _trained(module, seed=1):
+    """The module with all weights random (as after training), so outputs depend on inputs."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in module.parameters():
+            p.copy_(torch.randn(p.shape, generator=g) * 0.2)
+    return module
+
+
+def test_fresh_module_is_exactly_the_identity():
+    h, geo = _inputs()
+    m = MetricGrounding(64, 36, heads=4)
+    assert torch.equal(m(h, geo), h)
+    assert torch.equal(m(h, geo.flatten(1, 2)), h)
+    assert torch.equal(m(h, geo, torch.tensor([[True, False], [False, False], [True, True]])), h)
+
+
+def test_masked_view_does_not_influence_output():
+    h, geo = _inputs()
+    m = _trained(MetricGrounding(64, 36, heads=4))
+    mask = torch.tensor([[True, False], [True, True], [False, True]])
+    out = m(h, geo, mask)
+    changed = geo.clone()
+    changed[0, 1] = 1e3 * torch.randn_like(changed[0, 1])   # masked in sample 0
+    changed[2, 0] = float('nan')                              # masked in sample 2: NaN too
+    out2 = m(h, changed, mask)
+    assert torch.equal(out2[0], out[0])
+    assert torch.equal(out2[2], out[2])
+    # and an unmasked view does influence it
+    changed[1, 1] += 1.0
+    assert not torch.allclose(m(h, changed, mask)[1], out[1])
+
+
+def test_mask_equals_dropping_the_view():
+    h, geo = _inputs()
+    m = _trained(MetricGrounding(64, 36, heads=4))
+    mask = torch.tensor([[True, False]] * 3)
+    assert torch.allclose(m(h, geo, mask), m(h, geo[:, :1]), atol=1e-5)
+
+
+def test_single_sample_mask_and_memory_reuse():
+    h, geo = _inputs(b=1)
+    m = _trained(MetricGrounding(64, 36, heads=4))
+    mask = torch.tensor([[False, True]])
+    assert torch.allclose(m(h, geo, mask), m(h, geo[:, 1:]), atol=1e-5)
+    mem = m.memory(geo, mask)
+    for _ in range(2):   # projected once, used twice
+        assert torch.equal(m(h, mem), m(h, geo, mask))
+    h2, geo2 = _inputs(b=3)
+    mask2 = torch.tensor([[True, False], [False, False], [True, True]])
+    assert torch.equal(m(h2, m.memory(geo2, mask2)), m(h2, geo2, mask2))
+    with pytest.raises(ValueError, match='batch'):
+        m(h, m.memory(geo2, mask2))
+
+
+def test_fully_masked_sample_gets_no_update_and_no_nan():
+    h, geo = _inputs()
+    m = _trained(MetricGrounding(64, 36, heads=4))
+    mask = torch.tensor([[False, False], [True, True], [False, False]])
+    h.requires_grad_(True)
+    out = m(h, geo, mask)
+    assert torch.isfinite(out).all()
+    assert torch.equal(out[0], h[0]) and torch.equal(out[2], h[2])
+    assert not torch.allclose(out[1], h[1])
+    out.sum().backward()
+    assert all(torch.isfinite(p.grad).all() for p in m.parameters() if p.grad is not None)
+
+
+def test_gradient_flows_from_identity_init():
+    h, geo = _inputs()
+    m = MetricGrounding(64, 36, heads=4)
+    target = torch.randn_like(h)
+    opt = torch.optim.SGD(m.parameters(), lr=0.1)
+    loss = ((m(h, geo) - target) ** 2).mean()
+    loss.backward()
+    # zero-init output: only W_O moves first, then everything does
+    assert m.to_out.weight.grad.abs().sum() > 0
+    opt.step()
+    opt.zero_grad()
+    loss2 = ((m(h, geo) - target) ** 2).mean()
+    loss2.backward()
+    for name, p in m.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+    assert loss2 < loss
+    # and into the inputs (the policy and the geometry tokens can be trained through it)
+    h2, geo2 = h.clone().requires_grad_(True), geo.clone().requires_grad_(True)
+    m(h2, geo2).sum().backward()
+    assert geo2.grad.abs().sum() > 0 and h2.grad.abs().sum() > 0
+
+
+def test_metric_channels_pass_unnormalised():
+    """The learned channels are layer-normed (their scale does not matter); the metric anchors
+    are not (metres stay metres: scaling them changes the output)."""
+    h, geo = _inputs()
+    m = _trained(MetricGrounding(64, 36, heads=4))
+    out = m(h, geo)
+    scaled = geo.clone()
+    scaled[..., :-METRIC_CHANNELS] *= 7.0
+    assert torch.allclose(m(h, scaled), out, atol=1e-4)
+    metres = geo.clone()
+    metres[..., -METRIC_CHANNELS:] *= 7.0
+    assert not torch.allclose(m(h, metres), out, atol=1e-3)
+
+
+def test_bad_shapes_raise_value_error():
+    h, geo = _inputs()
+    m = MetricGrounding(64, 36, heads=4)
+    with pytest.raises(ValueError, match='h_geo'):
+        m(h, geo[..., :30])
+    with pytest.raises(ValueError, match='view_mask'):
+        m(h, geo, torch.ones(3, 5, dtype=torch.bool))
+    with pytest.raises(ValueError, match='h_vl'):
+        m(h[0], geo)
+    with pytest.raises(ValueError, match='divisible'):
+        MetricGrounding(60, 36, heads=8)
+
+
+def test_token_grid_and_fourier():
+    assert token_grid(109) == (9, 12)
+    assert token_grid(1 + 12 * 16) == (12, 16)
+    f = fourier_uv(torch.tensor([[0.25, 0.5]]), 3)
+    assert f.shape == (1, 12)
+    assert math.isclose(float(f[0, 0]), math.sin(0.25 * math.pi), abs_tol=1e-6)
+
+
+def test_probe_head_runs_any_view_count_and_round_trips(tmp_path):
+    head = _trained(ProbeHead(token_dim=20, dim=16, heads=2, n_queries=4, layers=1, n_freq=2)).eval()
+    clicks = torch.rand(2, 2, 2)
+    for v in (1, 2, 3):
+        out = head(torch.randn(2, v, 1 + 3 * 4, 20), clicks, (3, 4))
+        assert out['centre'].shape == (2, 3) and out['distance'].shape == (2,)
+    tokens = torch.randn(2, 2, 13, 20)
+    path = tmp_path / 'head.safetensors'
+    save_head(head, str(path), dict(grid=[3, 4]))
+    loaded, meta = load_head(str(path))
+    assert meta['grid'] == [3, 4]
+    assert torch.equal(loaded(tokens, clicks, (3, 4))['centre'], head(tokens, clicks, (3, 4))['centre'])
+    with pytest.raises(ValueError, match='patch grid'):
+        head(torch.randn(2, 2, 14, 20), clicks, (3, 4))
