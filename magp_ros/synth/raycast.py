@@ -34,23 +34,28 @@ def _pixel_bboxes(lo, hi, K, w2c_R, w2c_t, width, height):
     return box
 
 
+# Intersections in the primitive's local frame. o and d are 3-tuples of components, each a
+# scalar or an array (all broadcast together): camera rays share an origin, light rays a
+# direction. Return the ray parameter t of the first hit, inf where missed.
+
 def _hit_box(o, d, half):
-    """Slab test in the local frame; o (3,), d (...,3). Returns t (...), inf where missed."""
+    """Slab test of the box |x| <= half."""
+    tmin, tmax = -np.inf, np.inf
     with np.errstate(divide='ignore', invalid='ignore'):
-        inv = 1.0 / d
-        t1 = (-half - o) * inv
-        t2 = (half - o) * inv
-        tmin = np.minimum(t1, t2).max(axis=-1)
-        tmax = np.maximum(t1, t2).min(axis=-1)
-    ok = (tmax >= tmin) & (tmin > _EPS)
-    return np.where(ok, tmin, np.inf)
+        for oi, di, hi in zip(o, d, half):
+            inv = 1.0 / di
+            ta = (-hi - oi) * inv
+            tb = (hi - oi) * inv
+            tmin = np.maximum(tmin, np.minimum(ta, tb))
+            tmax = np.minimum(tmax, np.maximum(ta, tb))
+    return np.where((tmax >= tmin) & (tmin > _EPS), tmin, np.inf)
 
 
 def _hit_cylinder(o, d, half):
-    """Vertical cylinder (axis local z) with caps; o and d (...,3) broadcast together."""
+    """Vertical cylinder (axis local z, radius half[0], half height half[2]) with caps."""
     r, hz = half[0], half[2]
-    ox, oy, oz = o[..., 0], o[..., 1], o[..., 2]
-    dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
+    ox, oy, oz = o
+    dx, dy, dz = d
     a = dx * dx + dy * dy
     b = ox * dx + oy * dy
     c = ox * ox + oy * oy - r * r
@@ -70,28 +75,43 @@ def _hit_cylinder(o, d, half):
 
 
 def _hit_sphere(o, d, half):
-    """Sphere at the local origin; o and d (...,3) broadcast together."""
-    r = half[0]
-    a = (d * d).sum(-1)
-    b = (d * o).sum(-1)
-    c = (o * o).sum(-1) - r * r
+    """Sphere of radius half[0] at the local origin."""
+    ox, oy, oz = o
+    dx, dy, dz = d
+    a = dx * dx + dy * dy + dz * dz
+    b = ox * dx + oy * dy + oz * dz
+    c = ox * ox + oy * oy + oz * oz - half[0] * half[0]
     disc = b * b - a * c
-    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+    with np.errstate(invalid='ignore'):
+        t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
     return np.where((disc >= 0) & (t > _EPS), t, np.inf)
+
+
+def _to_local(v, rot):
+    """Components of world vector(s) v (3-tuple of scalars/arrays) in the frame `rot`."""
+    out = []
+    for j in range(3):
+        acc = 0.0
+        for i in range(3):
+            if rot[i, j] != 0.0:  # poses are yaw-only: skip the zeros
+                acc = acc + v[i] * np.float32(rot[i, j])
+        out.append(acc)
+    return tuple(out)
 
 
 _HIT = {BOX: _hit_box, CYLINDER: _hit_cylinder, 2: _hit_sphere}
 
 
 # Value noise lattice: random values looked up by a mixed integer hash of the cell corner.
-_TABLE = np.random.default_rng(20240607).random(1 << 16, dtype=np.float32)
+# A small table stays in L1 cache; the hash is mixed, so reuse of values shows no pattern.
+_TABLE = np.random.default_rng(20240607).random(1 << 12, dtype=np.float32)
 _HA, _HB, _HC = np.uint32(374761393), np.uint32(668265263), np.uint32(2246822519)
-_HM, _S15, _S16 = np.uint32(2654435761), np.uint32(15), np.uint32(16)
+_HM, _S15, _S20 = np.uint32(2654435761), np.uint32(15), np.uint32(20)
 
 
 def _lattice(h):
     h = h ^ (h >> _S15)
-    return _TABLE.take((h * _HM) >> _S16)
+    return _TABLE.take((h * _HM) >> _S20)
 
 
 def value_noise(q, seed):
@@ -149,22 +169,23 @@ def shadow_map(scene, res=160):
     nu, nv = (np.ceil((cmax[:2] - cmin[:2]) / texel).astype(int) + 1).tolist()
     origin = cmin @ basis
     buf = np.full((nv, nu), np.inf, np.float32)
-    ii = (np.arange(nu) + 0.5) * texel
-    jj = (np.arange(nv) + 0.5) * texel
+    ii = ((np.arange(nu) + 0.5) * texel).astype(np.float32)
+    jj = ((np.arange(nv) + 0.5) * texel).astype(np.float32)
     for k in range(len(scene.shape)):
         cu = (corners[k, :, 0] - cmin[0]) / texel
         cv = (corners[k, :, 1] - cmin[1]) / texel
         i0, i1 = max(int(cu.min()) - 1, 0), min(int(np.ceil(cu.max())) + 1, nu)
         j0, j1 = max(int(cv.min()) - 1, 0), min(int(np.ceil(cv.max())) + 1, nv)
         rk = scene.rot[k]
-        ol0 = (origin - scene.centre[k]) @ rk
+        ol0, ul, vl = (origin - scene.centre[k]) @ rk, u @ rk, v @ rk
         # Ray origins on the map plane, in the primitive's frame.
-        ol = (ol0 + ii[i0:i1, None] * (u @ rk))[None] + (jj[j0:j1, None] * (v @ rk))[:, None]
-        t = _HIT[int(scene.shape[k])](ol.astype(np.float32), (w @ rk).astype(np.float32),
+        ol = tuple(np.float32(ol0[c]) + ii[None, i0:i1] * np.float32(ul[c])
+                   + jj[j0:j1, None] * np.float32(vl[c]) for c in range(3))
+        t = _HIT[int(scene.shape[k])](ol, tuple(np.float32(x) for x in w @ rk),
                                       scene.half[k].astype(np.float32))
         np.minimum(buf[j0:j1, i0:i1], t, out=buf[j0:j1, i0:i1])
     return dict(basis=basis.astype(np.float32), origin=origin.astype(np.float32),
-                texel=float(texel), buf=buf)
+                texel=float(texel), buf=np.pad(buf, 1, constant_values=np.inf))
 
 
 def _shadow(sm, pts, normal):
@@ -174,24 +195,23 @@ def _shadow(sm, pts, normal):
     texel = sm['texel']
     # Offset along the normal against self-shadowing ("acne").
     p = (pts + normal * np.float32(1.5 * texel) - sm['origin']) @ sm['basis'].T
-    a = p[:, 0] / texel - 0.5
-    b = p[:, 1] / texel - 0.5
-    s = p[:, 2] - np.float32(texel)
-    buf = sm['buf']
+    buf = sm['buf']  # padded by one texel of inf: lookups off the map are lit
     nv, nu = buf.shape
-    i0 = np.floor(a).astype(np.int64)
-    j0 = np.floor(b).astype(np.int64)
-    fa = (a - i0).astype(np.float32)
-    fb = (b - j0).astype(np.float32)
-    out = np.zeros(len(pts), np.float32)
-    for di, dj, wgt in ((0, 0, (1 - fa) * (1 - fb)), (1, 0, fa * (1 - fb)),
-                        (0, 1, (1 - fa) * fb), (1, 1, fa * fb)):
-        i, j = i0 + di, j0 + dj
-        ok = (i >= 0) & (i < nu) & (j >= 0) & (j < nv)
-        occ = np.zeros(len(pts), bool)
-        occ[ok] = buf[j[ok], i[ok]] < s[ok]
-        out += wgt * occ
-    return out
+    a = np.clip(p[:, 0] / texel + 0.5, 0, nu - 2)  # +1 (pad) - 0.5 (texel centre)
+    b = np.clip(p[:, 1] / texel + 0.5, 0, nv - 2)
+    s = p[:, 2] - np.float32(texel)
+    i0 = a.astype(np.int32)
+    j0 = b.astype(np.int32)
+    fa = a - i0
+    fb = b - j0
+    flat = buf.ravel()
+    k = j0 * nu + i0
+    o00 = flat.take(k) < s
+    o10 = flat.take(k + 1) < s
+    o01 = flat.take(k + nu) < s
+    o11 = flat.take(k + nu + 1) < s
+    return (o00 + fa * (o10.astype(np.float32) - o00)) * (1 - fb) + \
+        (o01 + fa * (o11.astype(np.float32) - o01)) * fb
 
 
 def texture(scene, mat, local):
@@ -259,15 +279,24 @@ def render(scene, K, cam_to_world, width, height, rng=None, rgb_noise=0.0):
     d = _rays(K, R, width, height)
     o32 = o.astype(np.float32)
 
-    # Enclosure, seen from inside: the nearest exit face.
+    dplanes = tuple(np.ascontiguousarray(np.moveaxis(d, -1, 0)))
+
+    # Enclosure, seen from inside: the nearest exit face (ids 0..5: -x, +x, -y, +y, floor,
+    # ceiling).
+    tbuf = ibuf = None
     with np.errstate(divide='ignore', invalid='ignore'):
-        tt = np.where(d > 0, (scene.room_hi - o).astype(np.float32) / d,
-                      (scene.room_lo - o).astype(np.float32) / d)
-    tt[np.abs(d) < 1e-12] = np.inf
-    axis = np.argmin(tt, axis=-1)
-    tbuf = np.take_along_axis(tt, axis[..., None], -1)[..., 0]
-    dax = np.take_along_axis(d, axis[..., None], -1)[..., 0]
-    ibuf = (2 * axis + (dax > 0)).astype(np.int32)  # face ids 0..5
+        for ax, di in enumerate(dplanes):
+            pos = di > 0
+            t = np.where(pos, np.float32(scene.room_hi[ax] - o[ax]),
+                         np.float32(scene.room_lo[ax] - o[ax])) / di
+            t[np.abs(di) < 1e-12] = np.inf
+            face = (2 * ax + pos).astype(np.int32)
+            if tbuf is None:
+                tbuf, ibuf = t, face
+            else:
+                closer = t < tbuf
+                tbuf = np.where(closer, t, tbuf)
+                ibuf = np.where(closer, face, ibuf)
 
     lo, hi = scene.aabb
     boxes = _pixel_bboxes(lo, hi, K, R.T, -R.T @ o, width, height).tolist()
@@ -276,9 +305,9 @@ def render(scene, K, cam_to_world, width, height, rng=None, rgb_noise=0.0):
     for k, (u0, u1, v0, v1) in enumerate(boxes):
         if u1 == 0:
             continue
-        rk = rot32[k]
-        ol = ((o - scene.centre[k]) @ scene.rot[k]).astype(np.float32)
-        t = _HIT[int(scene.shape[k])](ol, d[v0:v1, u0:u1] @ rk, half32[k])
+        ol = tuple(np.float32(x) for x in (o - scene.centre[k]) @ scene.rot[k])
+        dl = _to_local(tuple(x[v0:v1, u0:u1] for x in dplanes), scene.rot[k])
+        t = _HIT[int(scene.shape[k])](ol, dl, half32[k])
         tb = tbuf[v0:v1, u0:u1]
         closer = t < tb
         tb[closer] = t[closer]

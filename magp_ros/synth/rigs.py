@@ -42,8 +42,8 @@ def _first_hit(scene, o, d):
     best = np.inf
     for k in range(len(scene.shape)):
         rk = scene.rot[k]
-        t = _HIT[int(scene.shape[k])]((o - scene.centre[k]) @ rk, (d @ rk)[None],
-                                      scene.half[k])[0]
+        t = _HIT[int(scene.shape[k])](tuple((o - scene.centre[k]) @ rk), tuple(d @ rk),
+                                      scene.half[k])
         best = min(best, float(t))
     return best
 
