@@ -1,0 +1,590 @@
+"""MAGP model speed on this machine's CPU: forward time, memory, FLOPs against the matmul ceiling.
+
+    python bench/bench_model.py [--json out.json] [--png curve.png] [--threads N] [--quick]
+
+What it measures (each configuration in a fresh process, so peak RSS is that configuration's):
+- 1, 2, 4 views at the default resolution (Reconstructor.resolution) and at 2x: the full
+  Reconstructor call (uint8 images in, depth/points/tokens out) and the network forward alone:
+  median, p95, peak RSS, FLOPs (torch.utils.flop_counter: matmul, conv, attention; elementwise
+  ops and grid_sample are not counted) and achieved GFLOP/s; fp32 and bf16 autocast.
+- the plain-matmul ceiling of the same cores and threads, fp32 and bf16 (square GEMMs, best
+  size), and GEMMs of the model's own shapes; achieved / ceiling.
+- forward time against views (1..8) and resolution, split by stage (within-view blocks,
+  cross-view blocks, plane sweep, DPT head, rest) with forward hooks -> PNG cost curve.
+- bf16 autocast accuracy: relative depth difference against fp32 on synthetic samples.
+- torch.profiler top operators for 2 views at the default resolution.
+
+Inputs: synthetic tabletop scenes (magp_ros.synth) at 280x280 (the size the peer benchmark
+uses), with intrinsics, poses and realistic sensor depth for every view (the node's RGB-D
+setting; it runs every branch of the network, the plane sweep included), unless noted.
+Weights: the shipped ones if present, else random (the same cost; the accuracy figure then
+says so).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _benchutil as bu  # noqa: E402
+
+HERE = os.path.abspath(__file__)
+IN_SIZE = 280          # input image side at the default resolution (the peer's input size)
+
+
+# ============================================================================ worker side
+
+def _setup(threads):
+    import torch
+
+    torch.set_num_threads(threads)
+    torch.set_num_interop_threads(1)
+    return torch
+
+
+def _weights():
+    from magp_ros.weights import DEFAULT_WEIGHTS
+
+    return (None, "shipped") if os.path.isfile(DEFAULT_WEIGHTS) else ("random", "random (no shipped weights yet)")
+
+
+def _render(views, in_w, in_h, seed):
+    """A synthetic tabletop sample with realistic sensor depth; rendered once per size and seed
+    for all configurations of a run (MAGP_BENCH_CACHE, set by the driver) and subset by views."""
+    import numpy as np
+
+    from magp_ros.synth import sample_views, simulate_depth_sensor
+
+    cache = os.environ.get("MAGP_BENCH_CACHE")
+    pool = max(views, 8 if in_w * in_h <= 320 * 320 else 4)
+    path = os.path.join(cache, f"tabletop_{in_w}x{in_h}_seed{seed}_v{pool}.npz") if cache else None
+    if path and os.path.isfile(path):
+        with np.load(path) as z:
+            return {k: z[k][:views] for k in z.files}
+    s = sample_views(seed, pool if path else views, in_w, in_h, "tabletop")
+    rng = np.random.default_rng(seed)
+    n = s["rgb"].shape[0]
+    sensor = np.stack([simulate_depth_sensor(s["depth"][i], s["rgb"][i], rng, "realistic",
+                                             normal=s["normal"][i], K=s["K"][i]) for i in range(n)])
+    arrs = {"rgb": s["rgb"], "K": s["K"], "cam_to_world": s["cam_to_world"], "sensor_depth": sensor}
+    if path:
+        tmp = f"{path}.{os.getpid()}.npz"
+        np.savez(tmp, **arrs)
+        os.replace(tmp, path)
+    return {k: v[:views] for k, v in arrs.items()}
+
+
+def make_inputs(views, in_w, in_h, setting="full", seed=0):
+    """Reconstructor kwargs for a synthetic sample. setting: 'full' (K, pose, depth for every
+    view), 'camera' (K, pose), 'depth' (depth only), 'image' (images only)."""
+    s = _render(views, in_w, in_h, seed)
+    kw = {"images": list(s["rgb"])}
+    if setting in ("full", "camera"):
+        kw["K"] = list(s["K"])
+        kw["cam_to_world"] = list(s["cam_to_world"])
+    if setting in ("full", "depth"):
+        kw["depth"] = list(s["sensor_depth"])
+    return kw, s
+
+
+def subset(kw, n):
+    return {k: v[:n] for k, v in kw.items()}
+
+
+class Capture:
+    """Catches the tensors Reconstructor hands the network, so the forward can be timed alone
+    with exactly the inputs a real call builds."""
+
+    def __init__(self, model):
+        self.args = None
+        self.h = model.register_forward_pre_hook(self)
+
+    def __call__(self, module, args):
+        self.args = args
+        self.h.remove()
+
+
+class StageTimer:
+    """Wall time per stage of one forward, from forward hooks (CPU ops run synchronously)."""
+
+    def __init__(self, model):
+        self.t = {}
+        self.hooks = []
+        agg = model.aggregator
+        for kind, blk in zip(agg.kinds, agg.blocks):
+            self._watch(blk, "within-view blocks" if kind == "frame" else "cross-view blocks")
+        self._watch(model.plane_sweep, "plane sweep")
+        self._watch(model.dpt_head, "DPT head")
+
+    def _watch(self, mod, name):
+        start = {}
+
+        def pre(m, a):
+            start["t"] = time.perf_counter()
+
+        def post(m, a, o):
+            self.t[name] = self.t.get(name, 0.0) + time.perf_counter() - start["t"]
+
+        self.hooks += [mod.register_forward_pre_hook(pre), mod.register_forward_hook(post)]
+
+    def reset(self):
+        self.t = {}
+
+    def remove(self):
+        for h in self.hooks:
+            h.remove()
+
+
+def forward_fn(rec, args):
+    import torch
+
+    def f():
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=rec.bf16):
+            return rec.model(*args)
+    return f
+
+
+def time_calls(f, iters, warmup, max_s=None):
+    for _ in range(warmup):
+        f()
+    ts = []
+    t_end = None if max_s is None else time.perf_counter() + max_s
+    for _ in range(iters):
+        t = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t)
+        if t_end is not None and time.perf_counter() > t_end and len(ts) >= 3:
+            break
+    return ts
+
+
+def count_flops(f):
+    from torch.utils.flop_counter import FlopCounterMode
+
+    fc = FlopCounterMode(display=False, depth=3)
+    with fc:
+        f()
+    per_mod = {k: int(sum(v.values())) for k, v in fc.get_flop_counts().items()}
+    return int(fc.get_total_flops()), per_mod
+
+
+def worker_config(spec):
+    torch = _setup(spec["threads"])
+    from magp_ros.reconstructor import Reconstructor
+
+    weights, wlabel = _weights()
+    rec = Reconstructor(weights=weights, resolution=spec["res"], bf16=spec["bf16"])
+    kw, _ = make_inputs(spec["views"], spec["in"], spec["in"], spec["setting"])
+    rss_loaded = bu.peak_rss_mb()
+    cap = Capture(rec.model)
+    call = lambda: rec(**kw)  # noqa: E731
+    rec_ts = time_calls(call, spec["iters"], spec["warmup"], spec.get("max_s"))
+    fwd = forward_fn(rec, cap.args)
+    fwd_ts = time_calls(fwd, spec["iters"], 1, spec.get("max_s"))
+    peak = bu.peak_rss_mb()          # before FLOP counting adds its own bookkeeping
+    flops, per_mod = count_flops(fwd)
+    W, H = cap.args[0].shape[-1], cap.args[0].shape[-2]
+    fwd_s = bu.stats_ms(fwd_ts)
+    return {
+        "spec": spec,
+        "weights": wlabel,
+        "model_input": [int(W), int(H)],
+        "tokens_per_view": int(rec.tokens_per_view if (W, H) == rec.input_size else 1 + (W // rec.cfg.patch) * (H // rec.cfg.patch)),
+        "params_m": sum(p.numel() for p in rec.model.parameters()) / 1e6,
+        "call_ms": bu.stats_ms(rec_ts),
+        "forward_ms": fwd_s,
+        "peak_rss_mb": peak,
+        "rss_after_load_mb": rss_loaded,
+        "flops": flops,
+        "flops_by_module": {k: v for k, v in per_mod.items() if k.count(".") <= 1},
+        "gflops_per_s": flops / (fwd_s["median"] * 1e-3) / 1e9,
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+    }
+
+
+def worker_ceiling(spec):
+    """Plain GEMM throughput of these cores at `threads`: square sizes (the ceiling) and the
+    model's own GEMM shapes (tokens x dim @ dim x 3dim, the attention qkv / MLP shapes)."""
+    torch = _setup(spec["threads"])
+    out = {"square": {}, "model_shaped": {}}
+
+    def rate(a, b, min_s):
+        for _ in range(3):
+            a @ b
+        n, t0 = 0, time.perf_counter()
+        while True:
+            a @ b
+            n += 1
+            dt = time.perf_counter() - t0
+            if dt > min_s:
+                break
+        return 2 * a.shape[0] * a.shape[1] * b.shape[1] * n / dt / 1e9
+
+    min_s = spec.get("min_s", 0.4)
+    for dt_name, dt in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        sq = {}
+        for n in spec.get("sizes", (256, 512, 1024, 2048)):
+            a, b = torch.randn(n, n, dtype=dt), torch.randn(n, n, dtype=dt)
+            sq[str(n)] = rate(a, b, min_s)
+        out["square"][dt_name] = sq
+        ms = {}
+        for name, (m, k, n) in spec["shapes"].items():
+            a, b = torch.randn(m, k, dtype=dt), torch.randn(k, n, dtype=dt)
+            ms[name] = rate(a, b, min_s / 2)
+        out["model_shaped"][dt_name] = ms
+    out["ceiling"] = {d: max(v.values()) for d, v in out["square"].items()}
+    out["threads"] = torch.get_num_threads()
+    return out
+
+
+def worker_curve(spec):
+    """Forward time and its stage split against views (at the default resolution) and against
+    resolution (at 2 views)."""
+    _setup(spec["threads"])
+    import numpy as np
+
+    from magp_ros.reconstructor import Reconstructor
+
+    weights, _ = _weights()
+    res0 = spec["res"]
+    kw_all, _ = make_inputs(max(spec["views"]), IN_SIZE, IN_SIZE, "full")
+
+    def point(rec, kw):
+        cap = Capture(rec.model)
+        rec(**kw)
+        fwd = forward_fn(rec, cap.args)
+        st = StageTimer(rec.model)
+        fwd()
+        rows = []
+        for _ in range(spec["iters"]):
+            st.reset()
+            t = time.perf_counter()
+            fwd()
+            total = time.perf_counter() - t
+            rows.append({"total": total, **st.t})
+        st.remove()
+        keys = rows[0].keys()
+        med = {k: float(np.median([r.get(k, 0.0) for r in rows]) * 1e3) for k in keys}
+        med["rest"] = med["total"] - sum(v for k, v in med.items() if k != "total")
+        return med, [int(cap.args[0].shape[-1]), int(cap.args[0].shape[-2])]
+
+    rec = Reconstructor(weights=weights, resolution=res0)
+    by_views = []
+    for v in spec["views"]:
+        med, size = point(rec, subset(kw_all, v))
+        by_views.append({"views": v, "model_input": size, "ms": med})
+    by_res = []
+    kw2 = subset(kw_all, 2)
+    for r in spec["resolutions"]:
+        rec = Reconstructor(weights=weights, resolution=r)
+        med, size = point(rec, kw2)
+        by_res.append({"resolution": r, "model_input": size, "ms": med})
+    return {"by_views": by_views, "by_resolution": by_res, "fit": fit_growth(by_views)}
+
+
+def fit_growth(by_views):
+    """Least-squares fits of stage time against views V: within-view blocks a + b V, cross-view
+    blocks a + b V + c V^2 (attention over all V*T tokens has a V^2 term). Returns the
+    coefficients and the worst relative residual of each fit."""
+    import numpy as np
+
+    V = np.array([p["views"] for p in by_views], float)
+    out = {}
+    for name, deg in (("within-view blocks", 1), ("cross-view blocks", 2), ("total", 2)):
+        y = np.array([p["ms"].get(name, 0.0) for p in by_views])
+        if len(V) <= deg:
+            continue
+        c = np.polyfit(V, y, deg)
+        res = np.abs(np.polyval(c, V) - y) / np.maximum(y, 1e-9)
+        out[name] = {"coef_high_to_low": [float(x) for x in c], "max_rel_residual": float(res.max()),
+                     "ms_per_view_at_1": float(y[0]), "ms_at_max_views": float(y[-1])}
+    return out
+
+
+def worker_bf16acc(spec):
+    """Relative depth difference of bf16 autocast against fp32, same weights and inputs. Pixels
+    where depth was given are copied from the input by Reconstructor, so the predicted pixels
+    are reported on their own too."""
+    _setup(spec["threads"])
+    import numpy as np
+
+    from magp_ros.reconstructor import Reconstructor
+
+    weights, wlabel = _weights()
+    r32 = Reconstructor(weights=weights)
+    r16 = Reconstructor(weights=weights, bf16=True)
+    r16.model.load_state_dict(r32.model.state_dict())      # identical weights even when random
+    res = {}
+    for setting in ("full", "camera", "image"):
+        rel_all, rel_pred = [], []
+        for seed in range(spec["samples"]):
+            kw, _ = make_inputs(2, IN_SIZE, IN_SIZE, setting, seed=100 + seed)
+            a, b = r32(**kw), r16(**kw)
+            d32, d16 = a["depth"], b["depth"]
+            rel = np.abs(d16 - d32) / np.maximum(np.abs(d32), 1e-6)
+            given = np.stack([np.isfinite(d) for d in kw["depth"]]) if "depth" in kw else np.zeros_like(rel, bool)
+            rel_all.append(rel.ravel())
+            rel_pred.append(rel[~given].ravel())
+        ra, rp = np.concatenate(rel_all), np.concatenate(rel_pred)
+        res[setting] = {"max_rel": float(ra.max()), "median_rel": float(np.median(ra)),
+                        "p99_rel": float(np.percentile(ra, 99)),
+                        "predicted_pixels_max_rel": float(rp.max()) if rp.size else None,
+                        "predicted_pixels_median_rel": float(np.median(rp)) if rp.size else None}
+    return {"weights": wlabel, "samples": spec["samples"], "by_setting": res}
+
+
+def worker_profile(spec):
+    torch = _setup(spec["threads"])
+    from torch.profiler import ProfilerActivity, profile
+
+    from magp_ros.reconstructor import Reconstructor
+
+    weights, _ = _weights()
+    out = {}
+    for bf16 in (False, True):
+        rec = Reconstructor(weights=weights, bf16=bf16)
+        kw, _ = make_inputs(2, IN_SIZE, IN_SIZE, "full")
+        cap = Capture(rec.model)
+        rec(**kw)
+        fwd = forward_fn(rec, cap.args)
+        fwd()
+        n = spec["iters"]
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(n):
+                fwd()
+        ev = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
+        total = sum(e.self_cpu_time_total for e in ev)
+        out["bf16" if bf16 else "fp32"] = {
+            "per_forward_ms": total / n / 1e3,
+            "top": [{"op": e.key, "self_ms_per_forward": e.self_cpu_time_total / n / 1e3,
+                     "share": e.self_cpu_time_total / total, "calls_per_forward": e.count / n}
+                    for e in ev[:spec.get("top", 12)]],
+        }
+    del torch
+    return out
+
+
+WORKERS = {"config": worker_config, "ceiling": worker_ceiling, "curve": worker_curve,
+           "bf16acc": worker_bf16acc, "profile": worker_profile}
+
+
+# ============================================================================ driver side
+
+def draw_curve(curve, path):
+    """Two panels (time vs views, time vs resolution), stacked by stage, drawn with OpenCV
+    (no plotting dependency)."""
+    import cv2
+    import numpy as np
+
+    stages = [("within-view blocks", (214, 130, 31)), ("cross-view blocks", (14, 127, 255)),
+              ("plane sweep", (44, 160, 44)), ("DPT head", (40, 39, 214)), ("rest", (150, 150, 150))]
+    W, H = 1200, 520
+    img = np.full((H, W, 3), 255, np.uint8)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+
+    def panel(x0, pts, xs, xlabel, title, xticklabels):
+        left, top, pw, ph = x0 + 70, 50, 480, 360
+        ymax = max(p["ms"]["total"] for p in pts) * 1.1
+        cv2.putText(img, title, (left, 30), font, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.rectangle(img, (left, top), (left + pw, top + ph), (0, 0, 0), 1)
+        step = 10 ** np.floor(np.log10(ymax / 4))
+        step = step * (5 if ymax / step > 20 else 2 if ymax / step > 8 else 1)
+        y = 0.0
+        while y <= ymax:
+            py = int(top + ph - y / ymax * ph)
+            cv2.line(img, (left, py), (left + pw, py), (225, 225, 225), 1)
+            cv2.putText(img, f"{y:g}", (left - 50, py + 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+            y += step
+        cv2.putText(img, "ms / forward", (left - 65, top - 10), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        xmin, xmax = min(xs), max(xs)
+        px = lambda x: int(left + 20 + (x - xmin) / max(xmax - xmin, 1e-9) * (pw - 40))  # noqa: E731
+        for x, lab in zip(xs, xticklabels):
+            cv2.putText(img, lab, (px(x) - 12, top + ph + 18), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, xlabel, (left + pw // 2 - 60, top + ph + 40), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        # stacked areas
+        base = np.zeros(len(pts))
+        for name, col in stages:
+            vals = np.array([max(p["ms"].get(name, 0.0), 0.0) for p in pts])
+            poly = [(px(x), int(top + ph - (b + v) / ymax * ph)) for x, b, v in zip(xs, base, vals)]
+            poly += [(px(x), int(top + ph - b / ymax * ph)) for x, b in reversed(list(zip(xs, base)))]
+            cv2.fillPoly(img, [np.array(poly, np.int32)], col, cv2.LINE_AA)
+            base = base + vals
+        tot = [(px(x), int(top + ph - p["ms"]["total"] / ymax * ph)) for x, p in zip(xs, pts)]
+        cv2.polylines(img, [np.array(tot, np.int32)], False, (0, 0, 0), 2, cv2.LINE_AA)
+        for q in tot:
+            cv2.circle(img, q, 3, (0, 0, 0), -1, cv2.LINE_AA)
+
+    bv, br = curve["by_views"], curve["by_resolution"]
+    panel(0, bv, [p["views"] for p in bv], "views", "forward time vs views (default resolution)",
+          [str(p["views"]) for p in bv])
+    xs = [p["model_input"][0] * p["model_input"][1] for p in br]
+    panel(600, br, xs, "model input (pixels)", "forward time vs resolution (2 views)",
+          [f"{p['model_input'][0]}x{p['model_input'][1]}" for p in br])
+    lx = 80
+    for name, col in stages:
+        cv2.rectangle(img, (lx, H - 40), (lx + 14, H - 26), col, -1)
+        cv2.putText(img, name, (lx + 20, H - 28), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        lx += 40 + 9 * len(name)
+    cv2.putText(img, "black: total", (lx, H - 28), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    cv2.imwrite(path, img)
+
+
+def run(args):
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="magp_bench_") as cache:
+        os.environ["MAGP_BENCH_CACHE"] = cache
+        return _run(args)
+
+
+def _run(args):
+    threads = args.threads or os.cpu_count()
+    q = args.quick
+    iters = args.iters or (3 if q else 30)
+    load_before = bu.other_load(0.5 if q else 1.5)
+    from magp_ros.reconstructor import DEFAULT_RESOLUTION
+
+    res0 = DEFAULT_RESOLUTION
+    details = {"threads": threads, "iters": iters, "input_side_default": IN_SIZE, "configs": []}
+
+    def W(mode, spec, timeout=900):
+        spec = dict(spec, threads=threads)
+        t = time.perf_counter()
+        r = bu.run_worker(HERE, ["--worker", mode, "--spec", json.dumps(spec)], timeout)
+        print(f"  [{mode} {json.dumps({k: v for k, v in spec.items() if k in ('views', 'res', 'bf16', 'setting')})}"
+              f" {time.perf_counter() - t:.0f}s]", file=sys.stderr, flush=True)
+        return r
+
+    configs = []
+    for bf16 in (False, True):
+        for res, side in ((res0, IN_SIZE), (2 * res0, 2 * IN_SIZE)):
+            for v in (1, 2, 4):
+                configs.append({"views": v, "res": res, "in": side, "bf16": bf16, "setting": "full"})
+    configs.append({"views": 2, "res": res0, "in": IN_SIZE, "bf16": False, "setting": "image"})
+    for c in configs:
+        c.update(iters=iters if c["res"] == res0 else max(3, iters // 3), warmup=1 if q else 3,
+                 max_s=20 if q else 60)
+        details["configs"].append(W("config", c))
+
+    shapes = {}
+    for c in details["configs"]:
+        if c["spec"]["res"] == res0 and c["spec"]["views"] == 2 and not c["spec"]["bf16"]:
+            t = 2 * c["tokens_per_view"]
+            shapes = {f"qkv {t}x128x384": (t, 128, 384), f"mlp {t}x384x128": (t, 384, 128)}
+            break
+    details["ceiling"] = W("ceiling", {"shapes": shapes, "min_s": 0.15 if q else 0.5,
+                                       "sizes": (256, 512, 1024) if q else (256, 512, 1024, 2048)})
+    details["curve"] = W("curve", {"res": res0, "views": list(range(1, 9)),
+                                   "resolutions": [128, 192, 256, 320, 384],
+                                   "iters": 2 if q else 7})
+    details["bf16_accuracy"] = W("bf16acc", {"samples": 1 if q else 4})
+    details["profile"] = W("profile", {"iters": 2 if q else 10})
+    load_after = bu.other_load(0.5 if q else 1.5)
+    if args.png:
+        draw_curve(details["curve"], args.png)
+        details["png"] = os.path.relpath(args.png, os.path.dirname(os.path.dirname(HERE)))
+    load = max(load_before, load_after, key=lambda x: x["other_cores_busy"])
+    return {"name": "model", "load": load, "load_label": bu.load_label(load),
+            "load_before": load_before, "load_after": load_after,
+            "figures": figures(details, res0), "details": details}
+
+
+def find(details, views, res, bf16=False, setting="full"):
+    for c in details["configs"]:
+        s = c["spec"]
+        if (s["views"], s["res"], s["bf16"], s["setting"]) == (views, res, bf16, setting):
+            return c
+    return None
+
+
+def figures(d, res0):
+    F = []
+    ceil = d["ceiling"]["ceiling"]
+    for c in d["configs"]:
+        s = c["spec"]
+        dt = "bf16" if s["bf16"] else "fp32"
+        size = "x".join(map(str, c["model_input"]))
+        tag = f"{s['views']} view{'s' if s['views'] > 1 else ''} {size} {dt}" + ("" if s["setting"] == "full" else f" ({s['setting']} only)")
+        F.append(bu.figure(f"Reconstructor call, {tag}: median / p95",
+                           f"{c['call_ms']['median']:.1f} / {c['call_ms']['p95']:.1f}", "ms",
+                           note=f"{s['in']}x{s['in']} uint8 in; forward alone {c['forward_ms']['median']:.1f} ms"))
+        F.append(bu.figure(f"forward FLOPs and rate, {tag}",
+                           f"{c['flops'] / 1e9:.2f} GFLOP, {c['gflops_per_s']:.1f} GFLOP/s", "",
+                           note=f"{100 * c['gflops_per_s'] / ceil[dt]:.1f}% of the {dt} matmul ceiling; peak RSS {c['peak_rss_mb']:.0f} MB"))
+    F.append(bu.figure("matmul ceiling fp32 / bf16 (square GEMM, best size)",
+                       f"{ceil['fp32']:.0f} / {ceil['bf16']:.0f}", "GFLOP/s",
+                       note="model-shaped GEMMs: " + "; ".join(
+                           f"{k} {v:.0f}" for k, v in d["ceiling"]["model_shaped"]["fp32"].items()) + " (fp32)"))
+
+    c2 = find(d, 2, res0)
+    c4 = find(d, 4, res0)
+    b2 = find(d, 2, res0, bf16=True)
+    if c2:
+        F.append(bu.figure("target: 2 views default <= 50 ms (Reconstructor call, fp32)",
+                           round(c2["call_ms"]["median"], 1), "ms", "<= 50", c2["call_ms"]["median"] <= 50))
+        ratio = c2["gflops_per_s"] / ceil["fp32"]
+        F.append(bu.figure("target: 2 views default >= 40% of the matmul ceiling (fp32 model, fp32 ceiling)",
+                           round(100 * ratio, 1), "%", ">= 40", ratio >= 0.40))
+        F.append(bu.figure("target: peak RSS <= 1 GB (2 views default)", round(c2["peak_rss_mb"]), "MB",
+                           "<= 1024", c2["peak_rss_mb"] <= 1024))
+    if b2:
+        ratio = b2["gflops_per_s"] / ceil["bf16"]
+        F.append(bu.figure("2 views default bf16: share of the bf16 matmul ceiling", round(100 * ratio, 1), "%",
+                           note="target applies to the dtype the model ships with (fp32 by default)"))
+    if c4:
+        F.append(bu.figure("target: 4 views default <= 100 ms (Reconstructor call, fp32)",
+                           round(c4["call_ms"]["median"], 1), "ms", "<= 100", c4["call_ms"]["median"] <= 100))
+        F.append(bu.figure("target: peak RSS <= 1 GB (4 views default)", round(c4["peak_rss_mb"]), "MB",
+                           "<= 1024", c4["peak_rss_mb"] <= 1024))
+    fit = d["curve"]["fit"]
+    if "within-view blocks" in fit and "cross-view blocks" in fit:
+        fw, fg = fit["within-view blocks"], fit["cross-view blocks"]
+        F.append(bu.figure("within-view blocks, 1 -> 8 views", f"{fw['ms_per_view_at_1']:.1f} -> {fw['ms_at_max_views']:.1f}",
+                           "ms", note=f"linear fit slope {fw['coef_high_to_low'][0]:.2f} ms/view, worst residual {100 * fw['max_rel_residual']:.0f}%"))
+        a2, a1, a0 = fg["coef_high_to_low"]
+        F.append(bu.figure("cross-view blocks, 1 -> 8 views", f"{fg['ms_per_view_at_1']:.1f} -> {fg['ms_at_max_views']:.1f}",
+                           "ms", note=f"quadratic fit {a0:.2f} + {a1:.2f} V + {a2:.3f} V^2 ms, worst residual {100 * fg['max_rel_residual']:.0f}%"))
+    acc = d["bf16_accuracy"]
+    for setting, r in acc["by_setting"].items():
+        pm = r["predicted_pixels_max_rel"]
+        F.append(bu.figure(f"bf16 vs fp32 depth, 2 views, {setting} inputs: max / median relative difference",
+                           f"{100 * r['max_rel']:.2f}% / {100 * r['median_rel']:.3f}%", "",
+                           note=f"weights: {acc['weights']}; predicted pixels only: max {100 * pm:.2f}%" if pm is not None else f"weights: {acc['weights']}"))
+    prof = d["profile"]["fp32"]
+    F.append(bu.figure("profile top ops (2 views default, fp32, self ms per forward)",
+                       ", ".join(f"{t['op'].replace('aten::', '')} {t['self_ms_per_forward']:.1f}" for t in prof["top"][:5]), ""))
+    return F
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", help="write the results here (the format run_all collects)")
+    ap.add_argument("--png", help="write the cost curve (time vs views and resolution) here")
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
+    ap.add_argument("--iters", type=int, default=None, help="timed iterations per configuration")
+    ap.add_argument("--quick", action="store_true", help="tiny iteration counts (smoke test of the tooling)")
+    ap.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
+    ap.add_argument("--spec", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        print(json.dumps(WORKERS[args.worker](json.loads(args.spec)), default=float))
+        return 0
+    res = run(args)
+    res["machine"] = bu.machine_info()
+    res["quick"] = bool(args.quick)
+    print(f"model benchmark ({res['load_label']}, {res['details']['threads']} threads)")
+    for f in res["figures"]:
+        ok = "" if f["pass"] is None else ("  PASS" if f["pass"] else "  FAIL")
+        print(f"  {f['name']}: {f['value']} {f['unit']}{ok}" + (f"  [{f['note']}]" if f["note"] else ""))
+    if args.json:
+        bu.write_json(args.json, res)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
