@@ -46,12 +46,17 @@ test: install
 demo: install
 	$(VENV)/lib/magp_ros/magp_replay bags/tabletop_rgbd_2cam -o out/tabletop_demo --eval --overwrite
 
-bench: install
-	@if [ -f bench/run_all.py ]; then \
-		$(PY) bench/run_all.py; \
-	else \
-		echo "bench/run_all.py does not exist yet; no benchmarks to run" >&2; exit 1; \
-	fi
+# Benchmark-only dependencies (the peer model); --no-deps so none of them can pull another
+# torch: requirements-bench.txt lists every package the benchmarks need.
+BENCH_STAMP := $(VENV)/.magp_bench_requirements.stamp
+BENCH_ARGS ?=
+
+$(BENCH_STAMP): requirements-bench.txt $(REQS_STAMP)
+	$(LOCKED) $(PY) -m pip install --no-deps -r requirements-bench.txt
+	touch $@
+
+bench: install $(BENCH_STAMP)
+	$(PY) bench/run_all.py $(BENCH_ARGS)
 
 clean:
 	rm -rf build/lib build/bdist.* build/pip_launchers magp_ros.egg-info
