@@ -43,10 +43,10 @@ transform labels); a constant depth = median gt depth of training-like scenes (i
 OpenCV StereoSGBM where the two views form a rectified stereo pair (same K, rotations within
 0.05 deg, offset along camera x), depth = f * b / disparity, invalid disparities NN-filled.
 
-MSEA ablation: the scene's world (given translations and ground truth) or the given depth (and
-ground truth) scaled by alpha in {0.9, 1, 1.1, 2}; with exact metric equivariance the relative
-metrics are identical and Abs scales by alpha. The deviation of the output from alpha times the
-alpha = 1 output is printed as well.
+MSEA ablation (on the first --msea-n scenes): the scene's world (given translations and
+ground truth) or the given depth (and ground truth) scaled by alpha in {0.9, 1, 1.1, 2}; with
+exact metric equivariance the relative metrics are identical and Abs scales by alpha. The
+deviation of the output from alpha times the alpha = 1 output is printed as well.
 
 Output: markdown tables on stdout and in --out, the same figures (and per-scene records) as
 JSON in --json. Targets of issue 3 are checked and marked PASS / FAIL next to the figure.
@@ -345,6 +345,12 @@ def scene_record(out, sample, camera, depth_in, pairs, alpha=1.0):
         r["observed_frac"] = float(1 - holes.mean())
         given = np.isfinite(depth_in)
         r["given_d1.03"] = depth_metrics(out["depth"], depth_in * alpha, given)["d1.03"]
+        # pairs where at least one end had no input depth: what the network itself contributes
+        hp = []
+        for i, j, src, dst in pairs:
+            h = holes[i].reshape(-1)[src] | holes[j].reshape(-1)[dst]
+            hp.append((i, j, src[h], dst[h]))
+        r["consistency_holes_m"] = cross_view_consistency(out["points"], hp)
     V = out["depth"].shape[0]
     if not camera and V > 1:
         errs = [relative_pose_errors(out["cam_to_world"], T_gt, 0, j) for j in range(1, V)]
@@ -453,7 +459,8 @@ def summarise(records):
         s = {"depth": _avg_metrics([r["depth"] for r in rs]), "points": _avg_metrics([r["points"] for r in rs]),
              "scale_err_median": _median([r["scale_err"] for r in rs]),
              "pix_rel_median": _median([r["pix_rel_med"] for r in rs]),
-             "consistency_m_median": _median([r["consistency_m"] for r in rs])}
+             "consistency_m_median": _median([r["consistency_m"] for r in rs]),
+             "consistency_holes_m_median": _median([r.get("consistency_holes_m") for r in rs])}
         if "depth_unobserved" in rs[0]:
             s["depth_unobserved"] = _avg_metrics([r["depth_unobserved"] for r in rs])
             s["observed_frac"] = _mean([r["observed_frac"] for r in rs])
@@ -481,10 +488,12 @@ def summarise(records):
             else:
                 s[k] = _mean([r[k] for r in rs])
         S["baselines"][bn] = s
-    if records and "msea" in records[0]:
+    ms = [r for r in records if "msea" in r]
+    S["msea"]["scenes"] = len(ms)
+    if ms:
         for key in ("t", "D"):
             for a in MSEA_ALPHAS:
-                rs = [r["msea"][key][str(a)] for r in records]
+                rs = [r["msea"][key][str(a)] for r in ms]
                 S["msea"][key][str(a)] = {"depth": _avg_metrics([r["depth"] for r in rs]),
                                           "points": _avg_metrics([r["points"] for r in rs]),
                                           "equiv_dev_max": float(np.max([r["equiv_dev_max"] for r in rs])),
@@ -588,9 +597,9 @@ def markdown(S, meta):
                      f"{_f(s['rot_err_deg_median_non_stereo'], 2)} | {_f(s['rot_identity_deg_median'], 2)} | {_f(s['trans_err_m_median'], 3)} | {_f(s['trans_dir_err_deg_median'], 1)} | {_f(100 * s['focal_err_median'], 1)}% |")
     L += ["", "## Cross-view consistency (median |P_0 - P_j| over gt-covisible pixel pairs, m)", "",
           f"gt floor from nearest-pixel pairing: {_f(S['consistency_floor_m_median'], 4)} m", "",
-          "| | median over scenes (m) |", "|---|---|"]
+          "| | all pairs: median over scenes (m) | pairs with an end lacking input depth (m) |", "|---|---|---|"]
     for n, s in st.items():
-        L.append(f"| {n} | {_f(s['consistency_m_median'], 4)} |")
+        L.append(f"| {n} | {_f(s['consistency_m_median'], 4)} | {_f(s['consistency_holes_m_median'], 4)} |")
     sg = bl.get("SGBM")
     L += ["", "## Stereo subset (rectified pairs; view 0)", ""]
     if sg:
@@ -600,7 +609,7 @@ def markdown(S, meta):
     else:
         L.append("no rectified stereo pair in this split")
     if S["msea"]["t"]:
-        L += ["", "## MSEA ablation (inputs and ground truth scaled by α)", "",
+        L += ["", f"## MSEA ablation (inputs and ground truth scaled by α; first {S['msea']['scenes']} scenes)", "",
               "| scaled | α | depth Abs (m) | Abs/α | AbsRel | δ<1.03 | δ<1.25 | points AbsRel | points δ<1.25 | max dev from α·out(1) |",
               "|---|---|---|---|---|---|---|---|---|---|"]
         for key, label in (("t", "t (image+camera)"), ("D", "D (image+depth realistic)")):
@@ -647,7 +656,7 @@ def run(args):
     records = []
     for i in range(args.n):
         sample = heldout_scene(i, args.views, args.width, args.height)
-        records.append(evaluate_scene(rec, i, sample, med, msea=not args.no_msea))
+        records.append(evaluate_scene(rec, i, sample, med, msea=i < args.msea_n))
         if not args.quiet and ((i + 1) % 10 == 0 or i + 1 == args.n):
             print(f"[magp_eval] {i + 1}/{args.n} scenes, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
     S = summarise(records)
@@ -655,7 +664,8 @@ def run(args):
             "weights": args.weights or "shipped (magp_ros/weights/magp.safetensors)",
             "steps": rec.meta.get("steps", "?"), "median_depth": med, "median_samples": args.median_samples,
             "heldout_seed_base": HELDOUT_SEED_BASE, "median_seed_base": MEDIAN_SEED_BASE,
-            "model_input": list(rec.model_size(args.width / args.height)), "wall_s": time.time() - t0}
+            "model_input": list(rec.model_size(args.width / args.height)), "msea_scenes": min(args.msea_n, args.n),
+            "wall_s": time.time() - t0}
     return S, meta, records
 
 
@@ -679,7 +689,8 @@ def main(argv=None):
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     ap.add_argument("--median-samples", type=int, default=64, help="training-like scenes for the median-depth baseline")
-    ap.add_argument("--no-msea", action="store_true", help="skip the MSEA ablation (6 extra forwards per scene)")
+    ap.add_argument("--msea-n", type=int, default=50,
+                    help="run the MSEA ablation (6 extra forwards per scene) on the first this many scenes (default 50; 0: skip)")
     ap.add_argument("--out", default="runs/eval/magp_eval.md", help="markdown report (default runs/eval/magp_eval.md)")
     ap.add_argument("--json", help="JSON report (default: --out with .json)")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")

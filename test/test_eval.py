@@ -215,7 +215,7 @@ def test_heldout_seeds_are_disjoint_from_training(monkeypatch):
 
 def test_magp_eval_runs_end_to_end_and_writes_json(magp_executable, ros_env, tmp_path):
     md = tmp_path / "report.md"
-    proc = subprocess.run([magp_executable("magp_eval"), "--n", "2", "--threads", "1", "--median-samples", "2",
+    proc = subprocess.run([magp_executable("magp_eval"), "--n", "2", "--threads", "1", "--median-samples", "2", "--msea-n", "1",
                            "--out", str(md)], env=ros_env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads((tmp_path / "report.json").read_text())
