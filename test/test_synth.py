@@ -268,3 +268,32 @@ def test_cameras_stand_in_free_space():
         for eye in T[:, :3, 3]:
             assert np.all(eye > scene.room_lo) and np.all(eye < scene.room_hi)
             assert not inside_any(scene, eye), (seed, rig)
+
+
+def test_normals_face_the_camera_and_render_matches_sample_views():
+    from magp_ros.synth import render
+    s = sample_views(11, 2, 64, 48)
+    n = s['normal']
+    np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-4)
+    u, v = np.meshgrid(np.arange(64), np.arange(48))
+    for i in range(2):
+        ray = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(s['K'][i]).T
+        assert np.mean(np.einsum('hwi,hwi->hw', n[i], ray) < 0) > 0.999
+    # The lower-level calls give the same views.
+    rng = np.random.default_rng(11)
+    scene = sample_scene(rng)
+    K, T, rig = sample_rig(rng, scene, 2, 64, 48)
+    assert rig == s['rig']
+    r = render(scene, K[1], T[1], 64, 48)
+    np.testing.assert_array_equal(r['rgb'], s['rgb'][1])
+    np.testing.assert_array_equal(r['depth'], s['depth'][1])
+
+
+def test_rgb_noise_option():
+    a = sample_views(2, 2, 64, 48)
+    b = sample_views(2, 2, 64, 48, rgb_noise=3.0)
+    c = sample_views(2, 2, 64, 48, rgb_noise=3.0)
+    np.testing.assert_array_equal(b['rgb'], c['rgb'])
+    np.testing.assert_array_equal(a['depth'], b['depth'])
+    diff = b['rgb'].astype(float) - a['rgb']
+    assert 2.0 < diff.std() < 4.0
