@@ -27,6 +27,12 @@ def sample_views(seed, n_views, width, height, kind=None, *, rgb_noise=0.0):
     float64, kind, rig, scale (metres), objects (list of dict name/shape/centre/size/dims/yaw,
     world frame, size = axis-aligned extent), object_id (V,H,W) int16 (-1 = not an object).
     `rgb_noise` adds Gaussian sensor noise with that std in 0..255 units.
+
+    kind: 'tabletop', 'bin', 'shelf', 'room' or None (drawn from the seed). scale: table
+    width (tabletop, bin), shelf width (shelf), sqrt of the floor area (room).
+    rig: 'head', 'wrist' (1 view or a moving wrist), 'head+wrist', 'stereo' (2 views),
+    'stereo+wrist', 'ring'. Stereo pairs are views 0 (left) and 1 (right, offset along
+    camera 0's +x), same K and rotation. Every view looks into the region view 0 sees.
     """
     if int(width) < 1 or int(height) < 1:
         raise ValueError(f'width and height must be positive, got {width}x{height}')

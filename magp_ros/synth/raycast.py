@@ -7,13 +7,14 @@ inside its projected bounding box, which keeps the cost close to the covered are
 
 import numpy as np
 
-from .scenes import BOX, CYLINDER, NOISE, CHECKER, STRIPES, BLOBS, PLAIN  # noqa: F401
+from .scenes import BLOBS, BOX, CHECKER, CYLINDER, PLAIN, SPHERE, STRIPES
 
 _EPS = 1e-6
 _NEAR = 1e-3
 
 
-_CORNERS = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing='ij')).reshape(3, -1).T.astype(bool)
+# The 8 corners of a box as (lo or hi) choices per axis.
+_CORNERS = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing='ij')).reshape(3, -1).T > 0
 
 
 def _pixel_bboxes(lo, hi, K, w2c_R, w2c_t, width, height):
@@ -99,7 +100,7 @@ def _to_local(v, rot):
     return tuple(out)
 
 
-_HIT = {BOX: _hit_box, CYLINDER: _hit_cylinder, 2: _hit_sphere}
+_HIT = {BOX: _hit_box, CYLINDER: _hit_cylinder, SPHERE: _hit_sphere}
 
 
 # Value noise lattice: random values looked up by a mixed integer hash of the cell corner.
@@ -354,7 +355,7 @@ def render(scene, K, cam_to_world, width, height, rng=None, rgb_noise=0.0):
             side[cap] = 0
             side[cap, 2] = np.sign(lc[cap, 2])
             nl[cyl] = side
-        sph = np.flatnonzero(shp == 2)
+        sph = np.flatnonzero(shp == SPHERE)
         if sph.size:
             nl[sph] = loc[sph] / np.linalg.norm(loc[sph], axis=1, keepdims=True)
         normal[pr] = np.einsum('nij,nj->ni', rk, nl)

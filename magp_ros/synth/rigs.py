@@ -128,7 +128,8 @@ def _wrist_target(rng, scene, anchor, ref):
     for _ in range(20):
         if near and rng.random() < 0.7:
             o = near[int(rng.integers(len(near)))]
-            p, rad = o['centre'] + rng.normal(0, 0.01 * scene.scale, 3), 0.5 * float(o['size'].max())
+            p = o['centre'] + rng.normal(0, 0.01 * scene.scale, 3)
+            rad = 0.5 * float(o['size'].max())
         else:
             p, rad = anchor + rng.uniform(-1, 1, 3) * 0.3 * scene.focus_radius * np.array(
                 [1.0, 1.0, 0.3]), 0.0
