@@ -3,7 +3,7 @@
     magp_eval                                   # 200 scenes, 2 views, 320x240, shipped weights
     magp_eval --n 20 --threads 1 --out runs/eval/quick.md     # JSON next to it (quick.json)
     magp_eval --weights runs/magp/other.safetensors --json /tmp/e.json
-    magp_eval --probe ...                       # token probe (policy engineer; see _probe_main)
+    magp_eval --probe [probe args]              # token probe: magp_ros.probe (see _probe_main)
 
 Held-out split. Training draws every scene seed from `np.random.default_rng(...)
 .integers(2**31)`, so training seeds lie in [0, 2**31). The held-out scenes use seeds
@@ -580,6 +580,8 @@ def markdown(S, meta):
             m = s["depth_unobserved"]
             L.append(f"| {n} | {100 * s['observed_frac']:.1f}% | {_f(m['abs'], 4)} | {_f(m['absrel'])} | {_f(m['d1.03'])} | "
                      f"{_f(m['d1.25'])} | {_f(nb['abs'], 4)} | {_f(nb['d1.25'])} |")
+    given = [f"{n}: {_f(s['given_d1.03_min'])}" for n, s in st.items() if "given_d1.03_min" in s]
+    L += ["", "Where depth was given, the output agrees with it (δ<1.03 vs the input; lowest scene): " + "; ".join(given) + "."]
     im = st["image"]
     L += ["", "## Image only, per-image median alignment", "", HDR, SEP,
           _row("MAGP depth, aligned", im["depth_aligned"]), _row("MAGP points, aligned (one factor per scene)", im["points_aligned"]),
@@ -670,10 +672,14 @@ def run(args):
 
 
 def _probe_main(argv):
-    """Hook for the token-probe evaluation (`magp_eval --probe ...`), owned by the policy
-    engineer: replace this body with the probe's CLI."""
-    print("magp_eval --probe: the token probe evaluation is not available in this build yet", file=sys.stderr)
-    return 2
+    """`magp_eval --probe ARGS`: the token-probe evaluation (magp_ros.probe, policy engineer's),
+    with ARGS passed to it unchanged."""
+    try:
+        from magp_ros.probe import main as probe_main
+    except ImportError as e:
+        print(f"magp_eval --probe: the token probe is not available ({e})", file=sys.stderr)
+        return 2
+    return probe_main(argv)
 
 
 def main(argv=None):
