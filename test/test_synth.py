@@ -55,8 +55,9 @@ def test_shapes_dtypes_and_depth_for_any_view_count(n_views):
 
 def test_intrinsics_ranges():
     for seed in range(10):
-        s = sample_views(seed, 2, 128, 96)
-        for K in s['K']:
+        rng = np.random.default_rng(seed)
+        Ks, _, _ = sample_rig(rng, sample_scene(rng), 4, 128, 96)
+        for K in Ks:
             hfov = 2 * np.degrees(np.arctan(64 / K[0, 0]))
             assert 45 - 1e-6 <= hfov <= 90 + 1e-6
             assert abs(K[1, 1] / K[0, 0] - 1) <= 0.03 + 1e-9
