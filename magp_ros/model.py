@@ -41,7 +41,7 @@ class MAGPConfig:
     sweep_near: float = 0.2
     sweep_far: float = 40.0
     sweep_stride: int = 2        # plane sweep runs at 1/stride of the model input
-    head_dim: int = 48           # DPT head width
+    head_dim: int = 32           # DPT head width
     min_baseline: float = 1e-3   # metres; a smaller rig baseline carries no scale
 
     def to_dict(self):

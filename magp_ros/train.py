@@ -78,7 +78,12 @@ def make_batch(seed, cfg: TrainConfig):
     w, h = cfg.sizes[rng.integers(len(cfg.sizes))]
     cols = {k: [] for k in ("rgb", "depth", "K", "T", "km", "pm", "din")}
     for b in range(cfg.batch):
-        s = sample_views(int(rng.integers(2**31)), v, w, h)
+        s = None
+        while s is None:
+            try:
+                s = sample_views(int(rng.integers(2**31)), v, w, h)
+            except Exception as e:  # a generator bug must not end a CPU-hours run
+                print(f"synth sample failed, resampling: {e!r}", file=sys.stderr, flush=True)
         km, pm, din = flexible_conditioning(s, rng, cfg)
         alpha = math.exp(rng.uniform(*np.log(cfg.msea_alpha)))                 # MSEA
         T = s["cam_to_world"].copy()
