@@ -19,6 +19,7 @@
     weights: ""                   # "" = shipped weights
     device: cpu
     num_threads: 0                # 0 = torch's default
+    cloud_stride: 2               # magp/points: every 2nd pixel in x and y; 1 = all
     publish_tokens: true
     output_reliability: reliable  # reliable | best_effort
     # Camera optical frame in world_frame, x y z qx qy qz qw (m), one per camera; not set =

@@ -93,6 +93,10 @@ SPECS = (
     ParamSpec('device', 'string', 'cpu', 'Torch device: cpu, or cuda[:N] when torch has it.'),
     ParamSpec('num_threads', 'integer', 0, 'Torch intra-op threads; 0 = torch\'s default.',
               '>= 0'),
+    ParamSpec('cloud_stride', 'integer', 2,
+              'magp/points takes every n-th pixel of each camera in x and y (1 = every pixel; '
+              'the model predicts at its input resolution, so 2 loses little and sends a '
+              'quarter of the data).', '>= 1'),
     ParamSpec('publish_tokens', 'bool', True, 'Publish magp/tokens (geometry tokens).'),
     ParamSpec('output_reliability', 'string', 'reliable',
               'QoS reliability of the outputs: reliable or best_effort.',
@@ -149,6 +153,7 @@ class Params:
     weights: str = ''
     device: str = 'cpu'
     num_threads: int = 0
+    cloud_stride: int = 2
     publish_tokens: bool = True
     output_reliability: str = 'reliable'
     # camera -> (x, y, z, qx, qy, qz, qw); read only.
@@ -195,6 +200,8 @@ class Params:
         for name in ('num_threads', 'resolution'):
             if kw[name] < 0:
                 raise ValueError(f'parameter {name}: must be >= 0, got {kw[name]}')
+        if kw['cloud_stride'] < 1:
+            raise ValueError(f'parameter cloud_stride: must be >= 1, got {kw["cloud_stride"]}')
         if kw['output_reliability'] not in RELIABILITIES:
             raise ValueError(f'parameter output_reliability: must be one of {RELIABILITIES}, '
                              f'got {kw["output_reliability"]!r}')

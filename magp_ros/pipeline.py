@@ -513,39 +513,45 @@ class Pipeline:
             fix = _rigid(views[0].rect_R.T)  # rectified camera 0 -> its optical frame
 
         depth_out, K_out, T_out = [], [], []
-        pts, cols, confs = [], [], []
         for i, v in enumerate(views):
             d = out['depth'][i]
             K = out['K'][i]
             T = out['cam_to_world'][i]
-            p = out['points'][i]
-            conf = out['confidence'][i]
             if fix is not None:
                 T = fix @ T
-                p = p @ fix[:3, :3].T.astype(np.float32)
-            valid = np.isfinite(d) & (d > 0) & np.isfinite(p).all(axis=-1)
-            pts.append(p[valid])
-            cols.append(images[i][valid])
-            confs.append(conf[valid].astype(np.float32))
             if v.size != (W, H):
                 d = cv2.resize(d, v.size, interpolation=cv2.INTER_NEAREST)
                 K = _scale_K(K, v.size[0] / W, v.size[1] / H)
-            depth_out.append(np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32))
+            ok = np.isfinite(d) & (d > 0)
+            depth_out.append(d if ok.all() else np.where(ok, d, np.nan).astype(np.float32))
             K_out.append(K)
             if v.rect_R is not None:
                 T = T @ _rigid(v.rect_R)  # back to the optical frame the extrinsics describe
             T_out.append(T)
-        pts = np.concatenate(pts) if pts else np.zeros((0, 3), np.float32)
-        cols = np.concatenate(cols) if cols else np.zeros((0, 3), np.uint8)
-        confs = np.concatenate(confs) if confs else np.zeros(0, np.float32)
+        # The fused cloud: every stride-th pixel of every view; points_to_pointcloud2 drops
+        # the non-finite ones, so invalid depth is marked NaN.
+        n = self.params.cloud_stride
+        pts = out['points'][:, ::n, ::n]
+        D = out['depth'][:, ::n, ::n]
+        bad = ~(np.isfinite(D) & (D > 0))
+        if fix is not None:
+            pts = pts @ fix[:3, :3].T.astype(np.float32)
+        if bad.any():
+            pts = pts.copy()
+            pts[bad] = np.nan
+        cols = np.stack([im[::n, ::n] for im in images]).reshape(-1, 3)
+        confs = np.ascontiguousarray(out['confidence'][:, ::n, ::n], dtype=np.float32).reshape(-1)
+        pts = np.ascontiguousarray(pts, dtype=np.float32).reshape(-1, 3)
         t3 = time.perf_counter()
 
         outputs = []
         stamp = input_set.stamp_ns
         header = msg_adapters.make_header(stamp, world, self._Header)
-        outputs.append(('magp/points', msg_adapters.points_to_pointcloud2(
-            pts, cols, header=header, cls=self._PointCloud2,
-            fields_extra={'confidence': confs})))
+        cloud = msg_adapters.points_to_pointcloud2(pts, cols, header=header,
+                                                   cls=self._PointCloud2,
+                                                   fields_extra={'confidence': confs})
+        num_points = int(cloud.width) * int(cloud.height)
+        outputs.append(('magp/points', cloud))
         for i, v in enumerate(views):
             h = msg_adapters.make_header(v.cam.stamp_ns, v.frame_id, self._Header)
             depth_topic, info_topic = self._topics[v.cam.name]
@@ -578,7 +584,7 @@ class Pipeline:
                 miss.append('pose')
             missing[v.cam.name] = miss
         return PipelineResult(
-            outputs, stamp_ns=stamp, problems=problems, missing=missing, num_points=len(pts),
+            outputs, stamp_ns=stamp, problems=problems, missing=missing, num_points=num_points,
             timings={'decode': t1 - t0, 'model': t2 - t1, 'backproject': t3 - t2,
                      'serialise': t4 - t3})
 

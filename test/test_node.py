@@ -84,7 +84,7 @@ def test_geometry_is_metric_with_depth_given(rig, scene):
     st = sorted(by_stamp(rig, '/magp/points', stamps))[-1]
     # Fused cloud, both cameras: error in metres against the true surface.
     pts = cloud_xyz(by_stamp(rig, '/magp/points', [st])[st])
-    assert len(pts) > 0.95 * 2 * W * H
+    assert len(pts) > 0.95 * 2 * (W // 2) * (H // 2)  # cloud_stride 2 by default
     err = surface_error(pts, scene)
     assert np.median(err) < 0.002 and np.percentile(err, 95) < 0.01, np.percentile(
         err, [50, 95, 99])

@@ -34,7 +34,7 @@ def scene():
 @pytest.fixture(scope='module')
 def params(scene):
     return Params.from_dict({
-        'cameras': ['left', 'right'],
+        'cameras': ['left', 'right'], 'cloud_stride': 1,
         'extrinsics.left': pose7(scene['cam_to_world'][0]),
         'extrinsics.right': pose7(scene['cam_to_world'][1]),
     })
@@ -261,6 +261,14 @@ def test_outputs_topics_stamps_frames_and_given_geometry(scene, params, rec, fam
     assert tokens.shape == (2, rec.tokens_per_view, rec.token_dim)
     assert result.missing == {'left': [], 'right': []}
     assert set(result.timings) == {'decode', 'model', 'backproject', 'serialise'}
+
+
+def test_cloud_stride(scene, params, rec):
+    p = Params.from_dict(dict(params.to_dict(), cloud_stride=3))
+    result = Pipeline(rec, p).process(one_set(scene, p))
+    pts, _ = cloud_xyz(dict(result)['magp/points'])
+    assert len(pts) == result.num_points == 2 * (H // 3) * (-(-W // 3))
+    assert np.percentile(surface_error(pts, scene), 99) < 0.002
 
 
 def test_bad_image_skips_the_set_naming_the_topic(scene, params, rec):
