@@ -1,0 +1,137 @@
+"""magp_replay as a process: interrupted runs leave no bag that looks complete, --play
+publishes a bag into a live ROS graph with its timing, and the sample bags re-record bit for
+bit."""
+
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+TABLETOP = ROOT / 'bags' / 'tabletop_rgbd_2cam'
+
+
+def _wait_for(cond, timeout, proc=None, what=''):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        if proc is not None and proc.poll() is not None:
+            pytest.fail(f'process exited ({proc.returncode}) before {what}:\n{proc.read_log()}')
+        time.sleep(0.1)
+    pytest.fail(f'timed out waiting for {what}' + (f':\n{proc.read_log()}' if proc else ''))
+
+
+def _started_writing(tmp):
+    def cond():
+        files = list((tmp / 'out.incomplete').glob('*/*.mcap'))
+        return bool(files) and files[0].stat().st_size > 100_000  # a set or more
+    return cond
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_run_removes_its_temp_output(start_executable, tmp_path, sig):
+    out = tmp_path / 'out'
+    proc = start_executable('magp_replay', TABLETOP, '-o', out, '-p', 'num_threads=1')
+    _wait_for(_started_writing(tmp_path), 240, proc, 'the first sets were written')
+    proc.send_signal(sig)
+    assert proc.wait(timeout=60) == 130, proc.read_log()
+    assert 'interrupted' in proc.read_log()
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [p for p in tmp_path.iterdir() if p.suffix == '.log']
+
+
+def test_killed_run_leaves_only_a_marked_temp_dir(start_executable, tmp_path):
+    out = tmp_path / 'out'
+    proc = start_executable('magp_replay', TABLETOP, '-o', out, '-p', 'num_threads=1')
+    _wait_for(_started_writing(tmp_path), 240, proc, 'the first sets were written')
+    proc.kill()
+    proc.wait(timeout=30)
+    assert not out.exists()
+    tmp = tmp_path / 'out.incomplete'
+    assert (tmp / 'INCOMPLETE').exists()
+    assert not list(tmp.rglob('metadata.yaml'))  # no reader takes it for a bag
+    from rosbags.highlevel import AnyReader
+    with pytest.raises(Exception):
+        AnyReader([tmp / 'out']).open()
+    # The next run clears the leftover and finishes.
+    proc = start_executable('magp_replay', TABLETOP, '-o', out, '--max-sets', '1', '-q',
+                            '-p', 'num_threads=1')
+    assert proc.wait(timeout=300) == 0, proc.read_log()
+    assert (out / 'metadata.yaml').exists() and not tmp.exists()
+
+
+def test_play_publishes_with_bag_timing_and_clock(start_executable, tmp_path):
+    """--play: topics with their message types, sensor-data QoS, timing scaled by --rate,
+    /clock with the bag's time; ground truth is not played."""
+    import rclpy
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from magp_ros.replay import BagInput
+
+    def ns(m):
+        return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+
+    with BagInput(TABLETOP) as bag:
+        n_images = bag.counts['/head/image_raw']
+        n_played = sum(n for t, n in bag.counts.items() if '/gt/' not in t + '/')
+        raw = next(r for t, _, _, r in bag.messages({'/head/image_raw'}))
+        bag_first_stamp = ns(bag.deserialize(raw, 'sensor_msgs/msg/Image'))
+    rclpy.init()
+    node = rclpy.create_node('play_listener')
+    got = {'image': [], 'info': [], 'clock': [], 'gt': 0}
+
+    # A deep history and raw images keep this listener from dropping messages when the
+    # machine is busy (converting 230 kB images to Python is what is slow).
+    qos = QoSProfile(depth=500, reliability=qos_profile_sensor_data.reliability)
+    node.create_subscription(Image, '/head/image_raw', lambda raw: got['image'].append(raw),
+                             qos, raw=True)
+    node.create_subscription(CameraInfo, '/head/camera_info', lambda m: got['info'].append(
+        (time.monotonic(), ns(m))), qos)
+    node.create_subscription(Image, '/head/gt/depth',
+                             lambda m: got.__setitem__('gt', got['gt'] + 1), qos, raw=True)
+    node.create_subscription(Clock, '/clock', lambda m: got['clock'].append(
+        m.clock.sec * 10**9 + m.clock.nanosec), QoSProfile(depth=1000))
+    try:
+        proc = start_executable('magp_replay', '--play', TABLETOP, '--rate', '2', '--clock',
+                                '--delay', '3')
+        end = time.monotonic() + 90
+        while proc.poll() is None and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        for _ in range(20):
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert proc.returncode == 0, proc.read_log()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    # The player sends every message; best effort over a busy machine may lose some on the
+    # way, which is what sensor-data QoS means.
+    assert f'published {n_played} messages' in proc.read_log()
+    images, infos = got['image'], got['info']
+    assert len(images) >= 0.5 * n_images, (len(images), n_images)
+    first = deserialize_message(images[0], Image)
+    assert (first.width, first.height, first.encoding) == (320, 240, 'rgb8')
+    assert ns(first) == bag_first_stamp
+    assert len(infos) >= 0.5 * n_images and got['gt'] == 0
+    # Receive spacing follows stamp spacing / rate.
+    wall = infos[-1][0] - infos[0][0]
+    bag_s = (infos[-1][1] - infos[0][1]) / 1e9
+    assert wall == pytest.approx(bag_s / 2, rel=0.2), (wall, bag_s)
+    clock = got['clock']
+    assert len(clock) > 50 and clock == sorted(clock)
+    assert clock[0] >= 1_700_000_000 * 10**9  # bag time, not wall time
+
+
+def test_sample_bags_rerecord_bit_for_bit():
+    """bags/record_samples.py --check re-records room_rgb_3cam (mcap and sqlite3 copy) and
+    its params file into a temp dir and compares every file's sha256 with bags/."""
+    r = subprocess.run([sys.executable, str(ROOT / 'bags' / 'record_samples.py'), '--check',
+                        'room_rgb_3cam'], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert 'identical' in r.stdout
