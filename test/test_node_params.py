@@ -1,0 +1,135 @@
+"""magp_node's parameters: one declaration, the same values from rclpy and from a params file,
+the shipped defaults file, the README table, and clear errors for bad values."""
+
+import re
+import subprocess
+
+import pytest
+import rclpy
+
+from magp_ros.params import SPECS, Params, declare_parameters, load_params_file
+
+ROOT = __import__('pathlib').Path(__file__).resolve().parent.parent
+
+YAML = """
+/**:
+  ros__parameters:
+    cameras: [head, wrist]
+    slop: 1
+    max_rate: 7.5
+    cloud_stride: 1
+    extrinsics:
+      head: [0, 0, 1, 0, 0, 0, 1]
+    use_sim_time: false
+magp_node:
+  ros__parameters:
+    extrinsics.wrist: [0.1, 0.2, 0.3, 0.0, 0.0, 0.7071068, 0.7071068]
+    output_reliability: best_effort
+other_node:
+  ros__parameters:
+    slop: 5.0
+"""
+
+
+def declared(args, name='magp_node'):
+    ctx = rclpy.Context()
+    rclpy.init(args=['--ros-args', *args], context=ctx)
+    try:
+        node = rclpy.create_node(name, context=ctx)
+        try:
+            return declare_parameters(node), node
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def test_params_file_means_the_same_to_rclpy_and_to_the_loader(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text(YAML)
+    from_file = load_params_file(path)
+    from_ros, _ = declared(['--params-file', str(path)])
+    assert from_file == from_ros
+    assert from_file.cameras == ('head', 'wrist')
+    assert from_file.slop == 1.0 and from_file.max_rate == 7.5
+    assert from_file.output_reliability == 'best_effort'
+    assert dict(from_file.extrinsics) == {
+        'head': (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+        'wrist': (0.1, 0.2, 0.3, 0.0, 0.0, 0.7071068, 0.7071068)}
+    T = from_file.cam_to_world('wrist')
+    assert T[:3, 3].tolist() == [0.1, 0.2, 0.3]
+    assert abs(T[0, 1] + 1.0) < 1e-6  # 90 degrees about z
+    assert from_file.cam_to_world('nobody') is None
+
+
+def test_defaults_file_holds_the_declared_defaults():
+    assert load_params_file(ROOT / 'config' / 'magp.yaml') == Params.from_dict({})
+    assert declared([])[0] == Params.from_dict({})
+
+
+def test_descriptors_are_read_only_with_descriptions():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node('magp_node', context=ctx)
+        declare_parameters(node)
+        for spec in SPECS:
+            d = node.describe_parameter(spec.name)
+            assert d.read_only and d.description == spec.description
+        assert node.describe_parameter('extrinsics.camera').description
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def test_readme_documents_every_parameter_with_its_default():
+    text = (ROOT / 'README.md').read_text()
+    section = text[text.index('## Parameters'):text.index('## Geometry tokens')]
+    rows = dict(re.findall(r'^\| `([a-z_.<>]+)` \| [^|]+ \| ([^|]+) \|', section, re.M))
+    assert set(rows) == {s.name for s in SPECS} | {'extrinsics.<camera>'}
+    for spec in SPECS:
+        shown = rows[spec.name].strip().strip('`')
+        want = spec.default
+        if isinstance(want, bool):
+            want = str(want).lower()
+        elif isinstance(want, list):
+            want = '[' + ', '.join(want) + ']'
+        elif want == '':
+            want = '""'
+        assert shown == str(want), spec.name
+
+
+@pytest.mark.parametrize('values, message', [
+    ({'slopp': 0.1}, "unknown magp_node parameter(s) ['slopp']"),
+    ({'cameras': []}, 'parameter cameras: needs at least one'),
+    ({'cameras': ['a', 'a']}, 'parameter cameras: names must be unique'),
+    ({'slop': -0.1}, 'parameter slop: must be a finite number >= 0'),
+    ({'output_reliability': 'fast'}, 'parameter output_reliability: must be one of'),
+    ({'cloud_stride': 0}, 'parameter cloud_stride: must be >= 1'),
+    ({'use_depth': 'yes'}, 'parameter use_depth: expected bool'),
+    ({'extrinsics.wrist': [0.0] * 7}, "parameter extrinsics.wrist: 'wrist' is not in cameras"),
+    ({'extrinsics.camera': [0, 0, 0, 0, 0, 0, 0]},
+     'parameter extrinsics.camera: quaternion (qx qy qz qw) is zero'),
+    ({'extrinsics.camera': [0, 0, 0, 1]}, 'parameter extrinsics.camera: expected 7 numbers'),
+    ({'extrinsics.camera': [0, 0, float('nan'), 0, 0, 0, 1]},
+     'parameter extrinsics.camera: values must be finite'),
+])
+def test_bad_values_name_the_parameter(values, message):
+    with pytest.raises(ValueError) as e:
+        Params.from_dict(values)
+    assert message in str(e.value)
+
+
+def test_extrinsics_for_an_unlisted_camera_are_refused_by_rclpy_too():
+    with pytest.raises(ValueError, match="extrinsics.wrst: 'wrst' is not in cameras"):
+        declared(['-p', 'cameras:=[head, wrist]', '-p', 'extrinsics.wrst:=[0,0,0,0,0,0,1]'])
+
+
+def test_node_with_a_bad_parameter_exits_with_one_clear_line(magp_executable, ros_env):
+    done = subprocess.run([magp_executable('magp_node'), '--ros-args', '-p',
+                           'output_reliability:=fast'], env=ros_env, capture_output=True,
+                          text=True, timeout=120)
+    out = done.stdout + done.stderr
+    assert done.returncode == 1, out
+    assert 'parameter output_reliability: must be one of' in out
+    assert 'Traceback' not in out
