@@ -131,8 +131,8 @@ class MagpNode(Node):
         return callback
 
     def _submit(self, input_set, now):
-        arrived = [t for key, t in self._recv
-                   if key in {(c.name, c.stamp_ns) for c in input_set.cameras}]
+        keys = {(c.name, c.stamp_ns) for c in input_set.cameras}
+        arrived = [t for key, t in self._recv if key in keys]
         sync_s = now - max(arrived) if arrived else 0.0
         with self._cond:
             if self._pending is not None:
@@ -163,8 +163,12 @@ class MagpNode(Node):
             except Exception as exc:  # noqa: BLE001 - the node must outlive any one set
                 if self._stopping or not rclpy.ok(context=self.context):
                     return
-                self.get_logger().error(f'processing the set at {input_set.stamp_ns / 1e9:.6f} '
-                                        f's failed: {type(exc).__name__}: {exc}')
+                with self._lock:
+                    self.sets_skipped += 1
+                self._report(Problem(
+                    input_set.cameras[0].name, 'model', '', f'internal:{type(exc).__name__}',
+                    f'processing the set at {input_set.stamp_ns / 1e9:.6f} s failed: '
+                    f'{type(exc).__name__}: {exc}'))
 
     def _run(self, input_set, sync_s, queue_s):
         try:
