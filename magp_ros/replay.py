@@ -428,7 +428,7 @@ def _input_topics(params, topics):
 class BagOutput:
     """A rosbag2 mcap bag written under ``<path>.incomplete/`` and renamed by `commit`."""
 
-    def __init__(self, path, overwrite=False, typestore=None):
+    def __init__(self, path, overwrite=False, typestore=None, compression='zstd'):
         from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
         self.path = pathlib.Path(path)
         if self.path.name in ('', '.', '..'):
@@ -444,8 +444,11 @@ class BagOutput:
             'magp_replay was writing here and did not finish; this is not a usable bag.\n')
         self._writer = Writer(self.tmp / self.path.name, version=8,
                               storage_plugin=StoragePlugin.MCAP)
-        # STORAGE = mcap chunk compression (zstd): Foxglove and rosbag2 read it directly.
-        self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        if compression == 'zstd':
+            # STORAGE = mcap chunk compression: Foxglove and rosbag2 read it directly.
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        elif compression != 'none':
+            raise ValueError(f'compression {compression!r}: expected zstd or none')
         self._writer.open()
         self._conns = {}
         self.counts = Counter()
@@ -945,7 +948,7 @@ def replay(args):
             expected = min(expected, args.max_sets)
 
         try:
-            out = BagOutput(args.output, overwrite=args.overwrite)
+            out = BagOutput(args.output, overwrite=args.overwrite, compression=args.compression)
         except OutputExists as exc:
             _warn(f'magp_replay: {exc}')
             return EXIT_USAGE, stats
@@ -1207,6 +1210,8 @@ def play(args):
             '/' + _rel(t) for t in sorted(pubs)) + (' (+ /clock)' if clock_pub else ''))
         rate = float(args.rate)
         published = 0
+        if args.delay:
+            time.sleep(args.delay)  # let subscribers discover the publishers first
         status = EXIT_OK
         try:
             while True:
@@ -1282,12 +1287,17 @@ def build_parser():
                     help='score against <camera>/gt/depth and gt/poses; JSON next to OUTPUT')
     ap.add_argument('--preview', metavar='PNG', help='write a preview image of one set')
     ap.add_argument('--overwrite', action='store_true', help='replace an existing OUTPUT')
+    ap.add_argument('--compression', choices=('zstd', 'none'), default='zstd',
+                    help='mcap chunk compression of OUTPUT (default zstd: about 5x smaller; '
+                         'none: faster to write)')
     ap.add_argument('-q', '--quiet', action='store_true', help='no progress bar')
     g = ap.add_argument_group('play')
     g.add_argument('--play', action='store_true', help='publish the bag instead')
     g.add_argument('--rate', type=float, default=1.0, help='playback speed factor')
     g.add_argument('--loop', action='store_true', help='start over at the end')
     g.add_argument('--clock', action='store_true', help='publish /clock (for use_sim_time)')
+    g.add_argument('--delay', type=float, default=0.0, metavar='SEC',
+                   help='wait SEC seconds after creating the publishers before playing')
     g.add_argument('--topics', nargs='+', metavar='TOPIC',
                    help='topics to play (default: all but ground truth)')
     return ap
@@ -1297,8 +1307,8 @@ def main(argv=None):
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.play:
-        if not args.rate > 0:
-            ap.error('--rate must be > 0')
+        if not args.rate > 0 or args.delay < 0:
+            ap.error('--rate must be > 0 and --delay >= 0')
         return play(args)
     if not args.output:
         ap.error('-o/--output is required (or --play)')
