@@ -334,7 +334,23 @@ def worker_bf16acc(spec):
                         "p99_rel": float(np.percentile(ra, 99)),
                         "predicted_pixels_max_rel": float(rp.max()) if rp.size else None,
                         "predicted_pixels_median_rel": float(np.median(rp)) if rp.size else None}
-    return {"weights": wlabel, "samples": spec["samples"], "by_setting": res}
+    out = {"weights": wlabel, "samples": spec["samples"], "by_setting": res}
+    if weights is None and spec.get("eval_n"):
+        out["magp_eval"] = eval_fp32_vs_bf16(r32, r16, spec["eval_n"])
+    return out
+
+
+def eval_fp32_vs_bf16(r32, r16, n):
+    """magp_eval's metrics (held-out split, its four input settings) for fp32 and bf16 on the
+    same n scenes: the accuracy the users would see change, not just output differences."""
+    from magp_ros import eval as ev
+
+    summ = {}
+    for name, rec in (("fp32", r32), ("bf16", r16)):
+        recs = [ev.evaluate_scene(rec, i, ev.heldout_scene(i, 2, 320, 240), 1.0, msea=False) for i in range(n)]
+        S = ev.summarise(recs)
+        summ[name] = {k: {m: v["depth"].get(m) for m in ("abs", "absrel", "d1.25")} for k, v in S["settings"].items()}
+    return {"scenes": n, "size": [320, 240], "depth": summ}
 
 
 def worker_profile(spec):
@@ -479,10 +495,10 @@ def _run(args):
             break
     details["ceiling"] = W("ceiling", {"shapes": shapes, "min_s": 0.15 if q else 0.5,
                                        "sizes": (256, 512, 1024) if q else (256, 512, 1024, 2048)})
-    details["curve"] = W("curve", {"res": res0, "views": list(range(1, 9)),
-                                   "resolutions": [128, 192, 256, 320, 384],
+    details["curve"] = W("curve", {"res": res0, "views": list(range(1, 5 if q else 9)),
+                                   "resolutions": [128, 192, 256] if q else [128, 192, 256, 320, 384],
                                    "iters": 2 if q else 7})
-    details["bf16_accuracy"] = W("bf16acc", {"samples": 1 if q else 4})
+    details["bf16_accuracy"] = W("bf16acc", {"samples": 1 if q else 4, "eval_n": 1 if q else 6})
     details["profile"] = W("profile", {"iters": 2 if q else 10})
     load_after = bu.other_load(0.5 if q else 1.5)
     if args.png:
@@ -555,6 +571,15 @@ def figures(d, res0):
         F.append(bu.figure(f"bf16 vs fp32 depth, 2 views, {setting} inputs: max / median relative difference",
                            f"{100 * r['max_rel']:.2f}% / {100 * r['median_rel']:.3f}%", "",
                            note=f"weights: {acc['weights']}; predicted pixels only: max {100 * pm:.2f}%" if pm is not None else f"weights: {acc['weights']}"))
+    me = acc.get("magp_eval")
+    if me:
+        for setting, m32 in me["depth"]["fp32"].items():
+            if setting not in ("image", "image+camera", "image+depth (realistic)", "image+camera+depth (realistic)"):
+                continue                                        # the rest stay in the JSON
+            m16 = me["depth"]["bf16"][setting]
+            F.append(bu.figure(f"magp_eval depth AbsRel fp32 -> bf16, {setting}",
+                               f"{m32['absrel']:.4f} -> {m16['absrel']:.4f}", "",
+                               note=f"delta<1.25 {m32['d1.25']:.3f} -> {m16['d1.25']:.3f}; {me['scenes']} held-out scenes, 2 views 320x240"))
     prof = d["profile"]["fp32"]
     F.append(bu.figure("profile top ops (2 views default, fp32, self ms per forward)",
                        ", ".join(f"{t['op'].replace('aten::', '')} {t['self_ms_per_forward']:.1f}" for t in prof["top"][:5]), ""))
