@@ -64,7 +64,8 @@ def flexible_conditioning(sample, rng, cfg: TrainConfig):
     for i in range(v):
         if rng.random() >= cfg.p_drop_depth:
             mode = cfg.depth_modes[rng.integers(len(cfg.depth_modes))]
-            d = simulate_depth_sensor(sample["depth"][i], sample["rgb"][i], rng, mode)
+            d = simulate_depth_sensor(sample["depth"][i], sample["rgb"][i], rng, mode,
+                                      normal=sample["normal"][i], K=sample["K"][i])
             d_in[i] = np.nan_to_num(d, nan=0.0)
     return k_mask, pose_mask, d_in
 
