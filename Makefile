@@ -44,7 +44,8 @@ test: install
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 demo: install
-	$(VENV)/lib/magp_ros/magp_replay bags/tabletop_rgbd_2cam -o out/tabletop_demo --eval --overwrite
+	$(VENV)/lib/magp_ros/magp_replay bags/tabletop_rgbd_2cam -o out/tabletop_demo --eval --overwrite \
+		--preview out/tabletop_demo.png
 
 # Benchmark-only dependencies (the peer model); --no-deps so none of them can pull another
 # torch: requirements-bench.txt lists every package the benchmarks need.
