@@ -294,7 +294,7 @@ def fit_growth(by_views):
 
     V = np.array([p["views"] for p in by_views], float)
     out = {}
-    for name, deg in (("within-view blocks", 1), ("cross-view blocks", 2), ("total", 2)):
+    for name, deg in (("within-view blocks", 1), ("cross-view blocks", 2), ("plane sweep", 2), ("DPT head", 1), ("total", 2)):
         y = np.array([p["ms"].get(name, 0.0) for p in by_views])
         if len(V) <= deg:
             continue
@@ -565,6 +565,11 @@ def figures(d, res0):
         a2, a1, a0 = fg["coef_high_to_low"]
         F.append(bu.figure("cross-view blocks, 1 -> 8 views", f"{fg['ms_per_view_at_1']:.1f} -> {fg['ms_at_max_views']:.1f}",
                            "ms", note=f"quadratic fit {a0:.2f} + {a1:.2f} V + {a2:.3f} V^2 ms, worst residual {100 * fg['max_rel_residual']:.0f}%"))
+    if "plane sweep" in fit:
+        fs = fit["plane sweep"]
+        a2, a1, a0 = fs["coef_high_to_low"]
+        F.append(bu.figure("plane sweep, 1 -> 8 views", f"{fs['ms_per_view_at_1']:.1f} -> {fs['ms_at_max_views']:.1f}",
+                           "ms", note=f"quadratic fit {a0:.2f} + {a1:.2f} V + {a2:.3f} V^2 ms (every ordered pair of posed views)"))
     acc = d["bf16_accuracy"]
     for setting, r in acc["by_setting"].items():
         pm = r["predicted_pixels_max_rel"]

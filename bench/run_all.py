@@ -44,7 +44,16 @@ SUITE = [
     ("policy", "policy token consumer"),
     ("dds", "Fast DDS: 5 MB messages between two processes, default vs shared-memory profile"),
 ]
-OWN = {"model", "peer", "dds"}          # the ones that take --quick / --threads
+
+
+def script_options(script):
+    """The options a benchmark script's --help lists (--quick and --threads are passed on only
+    to the scripts that have them)."""
+    try:
+        p = subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    except subprocess.TimeoutExpired:
+        return set()
+    return {w.strip(",[]") for w in p.stdout.split() if w.startswith("--")}
 
 
 def run_one(name, args, tmpdir):
@@ -55,13 +64,13 @@ def run_one(name, args, tmpdir):
         return rec
     out = os.path.join(tmpdir, f"{name}.json")
     cmd = [sys.executable, script, "--json", out]
-    if name in OWN:
-        if args.quick:
-            cmd.append("--quick")
-        if args.threads:
-            cmd += ["--threads", str(args.threads)]
-        if name == "model":
-            cmd += ["--png", os.path.join(args.out, "cost_curve.png")]
+    opts = script_options(script)
+    if args.quick and "--quick" in opts:
+        cmd.append("--quick")
+    if args.threads and "--threads" in opts:
+        cmd += ["--threads", str(args.threads)]
+    if name == "model":
+        cmd += ["--png", os.path.join(args.out, "cost_curve.png")]
     t = time.perf_counter()
     print(f"== {name}: {' '.join(os.path.relpath(c, ROOT) if c.startswith(ROOT) else c for c in cmd[1:])}", flush=True)
     try:
