@@ -626,6 +626,9 @@ class Evaluator:
         gt_T = {}
         for name, p in zip(self.gt_order, pose_msg.poses):
             gt_T[name] = msg_adapters.pose_to_matrix(p)
+        if any(v[0] not in gt_T for v in views):
+            self.unmatched += 1  # gt/poses shorter than gt_cameras says
+            return
         preds, gtd, P, Pg, C = [], [], [], [], []
         per_cam = {}
         same_frame = frame.lstrip('/') == pose_msg.header.frame_id.lstrip('/')
@@ -700,8 +703,9 @@ def metrics_markdown(summary):
 class Preview:
     """Colour | predicted depth per camera, and a top view of the fused cloud, as one PNG."""
 
-    def __init__(self, target_index):
+    def __init__(self, target_index, world_frame='world'):
         self.target = max(0, int(target_index))
+        self.world_frame = world_frame.lstrip('/')
         self.data = None
         self.index = -1
 
@@ -730,11 +734,11 @@ class Preview:
         th, tw = 240, 320
         rows = []
         pts, cols = [], []
-        finite = np.concatenate([d[np.isfinite(d) & (d > 0)].ravel() for _, _, d, _ in views])
-        lo, hi = (np.percentile(finite, [2, 98]) if finite.size else (0.0, 1.0))
-        hi = max(hi, lo + 1e-3)
         for (name, rgb, d, K), T in zip(views, Ts):
             ok = np.isfinite(d) & (d > 0)
+            # Per camera range: a wrist camera at 0.3 m and a head camera at 2 m both show.
+            lo, hi = np.percentile(d[ok], [2, 98]) if ok.any() else (0.0, 1.0)
+            hi = max(hi, lo + 1e-3)
             norm = np.clip((np.nan_to_num(d, nan=hi) - lo) / (hi - lo), 0, 1)
             dv = cv2.applyColorMap((255 * (1 - norm)).astype(np.uint8), cv2.COLORMAP_TURBO)
             dv[~ok] = 0
@@ -750,7 +754,7 @@ class Preview:
             cols.append(colour[ok][::2])
         left = np.vstack(rows)
         top = _top_view(np.concatenate(pts), np.concatenate(cols), Ts, left.shape[0],
-                        z_up=not frame.endswith('optical_frame'))
+                        z_up=frame.lstrip('/') == self.world_frame)
         _label(top, f'fused cloud, top view ({frame})', 6, 18)
         img = np.hstack([left, top])
         text = f'set at {(stamp - t0_ns) / NS:.3f} s' + (f'   {caption}' if caption else '')
@@ -956,7 +960,7 @@ def replay(args):
             _warn(f'magp_replay: cannot write {args.output}: {exc}')
             return EXIT_USAGE, stats
 
-        preview = Preview(expected // 2) if args.preview else None
+        preview = Preview(expected // 2, params.world_frame) if args.preview else None
         problems = Counter()
         shown = set()
 
