@@ -75,53 +75,104 @@ class ProbeHead(nn.Module):
     returns metres: 'centre' (B,3) of object 1 in the tokens' frame, 'centre2' (B,3),
     'size' (B,3) object 1's edge lengths (descending) and 'distance' (B,) between the two.
 
-    Each token gets its patch position (Fourier features) and a view-0 flag, inserted before
-    the metric anchor channels, so MetricGrounding still sees the anchors in metres."""
+    Learnable query tokens (half per clicked object, tagged with the click) read the tokens
+    through MetricGrounding layers. Each query then points at tokens (an attention
+    distribution) and reads their anchors: a 3D point p and a depth d per object. The MLP
+    gives, per object, how far behind p along camera 0's ray the centre lies and the size, both
+    in units of d, and one global scale factor (1 at init; what a head must learn from priors
+    when the anchors are not metric). Everything is equivariant to a rigid change of world
+    frame, so a head cannot memorise where a scene's objects usually are.
 
-    def __init__(self, token_dim, dim=64, heads=4, n_queries=8, layers=2, n_freq=5):
+    Tokens get their patch position (Fourier features), a view-0 flag and click heat maps,
+    inserted before the metric anchor channels (which MetricGrounding keeps in metres)."""
+
+    def __init__(self, token_dim, dim=64, heads=4, n_queries=8, layers=1, n_freq=5, point_dim=32):
         super().__init__()
-        self.config = dict(token_dim=int(token_dim), dim=int(dim), heads=int(heads),
-                           n_queries=int(n_queries), layers=int(layers), n_freq=int(n_freq))
+        self.config = dict(token_dim=int(token_dim), dim=int(dim), heads=int(heads), n_queries=int(n_queries),
+                           layers=int(layers), n_freq=int(n_freq), point_dim=int(point_dim))
         if n_queries % 2:
             raise ValueError(f'n_queries must be even (half per clicked object), got {n_queries}')
         self.n_freq = n_freq
-        geo_dim = token_dim + 4 * n_freq + 1
+        geo_dim = token_dim + 4 * n_freq + 1 + 4
+        feat_dim = geo_dim - METRIC_CHANNELS
         self.queries = nn.Parameter(torch.randn(2, n_queries // 2, dim) * 0.02)
         self.click = nn.Linear(4 * n_freq, dim)
         self.ground = nn.ModuleList([MetricGrounding(dim, geo_dim, heads) for _ in range(layers)])
         self.ffn = nn.ModuleList([nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 2 * dim), nn.GELU(),
                                                 nn.Linear(2 * dim, dim)) for _ in range(layers)])
-        flat = n_queries * dim
-        # a linear path carries positions straight out; the MLP corrects them
-        self.out_lin = nn.Linear(flat, 10)
-        self.out_mlp = nn.Sequential(nn.LayerNorm(flat), nn.Linear(flat, 256), nn.GELU(), nn.Linear(256, 10))
+        self.point_q = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, point_dim))
+        self.point_k = nn.Sequential(nn.LayerNorm(feat_dim), nn.Linear(feat_dim, point_dim))
+        self.mix = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 1))
+        self.pull = nn.Parameter(torch.full((2,), 3.0))         # softplus(3) ~ 3 per patch^2
+        self.other_view = nn.Parameter(torch.tensor(-2.0))
+        per_obj = dim * n_queries // 2
+        self.out = nn.Sequential(nn.LayerNorm(per_obj), nn.Linear(per_obj, 128), nn.GELU(), nn.Linear(128, 4))
+        self.log_scale = nn.Sequential(nn.LayerNorm(dim * n_queries), nn.Linear(dim * n_queries, 1))
+        for m in (self.out[-1], self.log_scale[-1]):
+            nn.init.zeros_(m.weight)
+            nn.init.zeros_(m.bias)
 
-    def geo_features(self, tokens, grid):
+    def geo_features(self, tokens, grid, clicks):
+        """tokens (B,V,T,C) -> (B,V,T,C + 4*n_freq + 1 + 4): learned channels, patch position,
+        a view-0 flag, a heat map of each click over view 0's patches (two widths), then the
+        metric anchors, untouched."""
         b, v, t, c = tokens.shape
         rows, cols = grid
         if t != 1 + rows * cols:
             raise ValueError(f'{t} tokens per view do not fit a {rows}x{cols} patch grid + camera token')
-        vv, uu = torch.meshgrid((torch.arange(rows, dtype=tokens.dtype, device=tokens.device) + 0.5) / rows,
-                                (torch.arange(cols, dtype=tokens.dtype, device=tokens.device) + 0.5) / cols,
-                                indexing='ij')
-        pos = fourier_uv(torch.stack([uu, vv], -1).reshape(-1, 2), self.n_freq)    # (N, 4f)
-        pos = torch.cat([torch.zeros_like(pos[:1]), pos], 0)                        # camera token: 0
-        pos = pos[None, None].expand(b, v, t, -1)
-        view0 = torch.zeros(b, v, t, 1, dtype=tokens.dtype, device=tokens.device)
+        dt, dev = tokens.dtype, tokens.device
+        vv, uu = torch.meshgrid((torch.arange(rows, dtype=dt, device=dev) + 0.5) / rows,
+                                (torch.arange(cols, dtype=dt, device=dev) + 0.5) / cols, indexing='ij')
+        uv = torch.stack([uu, vv], -1).reshape(-1, 2)                                  # (N,2)
+        pos = fourier_uv(uv, self.n_freq)                                              # (N,4f)
+        pos = torch.cat([torch.zeros_like(pos[:1]), pos], 0)[None, None].expand(b, v, t, -1)
+        view0 = torch.zeros(b, v, t, 1, dtype=dt, device=dev)
         view0[:, 0] = 1.0
+        # squared distance of each view-0 patch centre to each click, in patches
+        d2 = (((uv[None, None] - clicks[:, :, None]) * torch.tensor([cols, rows], dtype=dt, device=dev)) ** 2).sum(-1)
+        heat = torch.cat([torch.exp(-d2 / (2 * 0.5 ** 2)), torch.exp(-d2 / (2 * 1.5 ** 2))], 1)   # (B,4,N)
+        heat_all = torch.zeros(b, v, t, 4, dtype=dt, device=dev)
+        heat_all[:, 0, 1:] = heat.transpose(1, 2)
         m = METRIC_CHANNELS
-        return torch.cat([tokens[..., :c - m], pos, view0, tokens[..., c - m:]], -1)
+        return torch.cat([tokens[..., :c - m], pos, view0, heat_all, tokens[..., c - m:]], -1), d2
 
     def forward(self, tokens, clicks, grid, view_mask=None):
-        g = self.geo_features(tokens, grid)
-        b = tokens.shape[0]
+        g, d2 = self.geo_features(tokens, grid, clicks)
+        b, v, t, _ = g.shape
+        m = METRIC_CHANNELS
         h = self.queries[None] + self.click(fourier_uv(clicks, self.n_freq))[:, :, None]   # (B,2,n/2,D)
         h = h.reshape(b, -1, h.shape[-1])
         for ground, ffn in zip(self.ground, self.ffn):
             h = ground(h, g, view_mask)
             h = h + ffn(h)
-        y = self.out_lin(h.flatten(1)) + self.out_mlp(h.flatten(1))
-        return {'centre': y[:, 0:3], 'centre2': y[:, 3:6], 'size': y[:, 6:9], 'distance': y[:, 9]}
+        # pointers: each query's attention over the patch tokens (not camera tokens)
+        keys = self.point_k(g[:, :, 1:, :-m]).reshape(b, v * (t - 1), -1)
+        logits = torch.einsum('bqd,bnd->bqn', self.point_q(h), keys) / math.sqrt(keys.shape[-1])
+        # start each pointer at its click: a learnable pull towards the clicked patch of view 0
+        # (other views: a learnable constant), content decides the rest
+        prior = torch.cat([-0.5 * d2, torch.zeros(b, 2, (v - 1) * (t - 1), dtype=g.dtype, device=g.device)], 2)
+        q_per = h.shape[1] // 2
+        pull = F.softplus(self.pull).repeat_interleave(q_per)[None, :, None]                  # (1,Q,1)
+        other = torch.cat([torch.zeros(t - 1, device=g.device), torch.ones((v - 1) * (t - 1), device=g.device)])
+        logits = logits + pull * prior.repeat_interleave(q_per, 1) + self.other_view * other
+        if view_mask is not None:
+            keep = torch.as_tensor(view_mask, device=g.device)[:, :, None].expand(b, v, t - 1).reshape(b, -1)
+            logits = logits.masked_fill(~keep[:, None], float('-inf'))
+        alpha = logits.softmax(-1)
+        anchors = g[:, :, 1:, -m:].reshape(b, v * (t - 1), m)
+        read = torch.einsum('bqn,bnc->bqc', alpha, anchors)                                  # (B,Q,4)
+        ho = h.reshape(b, 2, -1, h.shape[-1])                                                 # (B,2,q,D)
+        w = self.mix(ho).softmax(2)                                                           # (B,2,q,1)
+        read = (w * read.reshape(b, 2, -1, m)).sum(2)                                         # (B,2,4)
+        p, d = read[..., :3], read[..., 3:].clamp(min=1e-3)
+        y = self.out(ho.flatten(2))                                                           # (B,2,4)
+        cam0 = g[:, 0, 0, -m:-1]                                                              # camera 0 centre
+        ray = F.normalize(p - cam0[:, None], dim=-1)
+        scale = self.log_scale(h.flatten(1)).exp()[:, :, None]                                # (B,1,1)
+        centre = scale * (p + y[..., :1] * d * ray)
+        size = scale[:, 0] * d[:, 0] * (y[:, 0, 1:] - 2.0).exp()
+        return {'centre': centre[:, 0], 'centre2': centre[:, 1], 'size': size,
+                'distance': (centre[:, 0] - centre[:, 1]).norm(dim=-1)}
 
 
 def save_head(head, path, meta):
@@ -165,32 +216,49 @@ def _weights_tag(rec, weights):
     return h.hexdigest()[:12]
 
 
-def make_scene(seed, kind, width, height, min_frac):
-    """Synthetic 2-view scene with two clicked objects, or None when fewer than two objects
-    each cover >= min_frac of view 0."""
+def render_scene(seed, kind, width, height):
+    """Synthetic 2-view scene and the record the probe keeps of it (no tokens yet)."""
     from magp_ros.synth import sample_views
 
     s = sample_views(seed, 2, width, height, kind)
-    ids = s['object_id'][0]
     objs = s['objects']
-    counts = np.bincount(ids[ids >= 0].ravel(), minlength=len(objs))
-    ok = np.flatnonzero(counts >= min_frac * width * height)
+    return s, dict(seed=int(seed), kind=s['kind'], object_id0=s['object_id'][0].astype(np.int16),
+                   obj_centre=np.array([o['centre'] for o in objs], float).reshape(-1, 3),
+                   obj_dims=np.array([o['dims'] for o in objs], float).reshape(-1, 3),
+                   cam_to_world=s['cam_to_world'], K=s['K'])
+
+
+def clickable(rec, min_frac):
+    """Objects covering >= min_frac of view 0."""
+    ids = rec['object_id0']
+    counts = np.bincount(ids[ids >= 0].ravel(), minlength=len(rec['obj_centre']))
+    return np.flatnonzero(counts >= min_frac * ids.size)
+
+
+def pick_targets(rec, min_frac):
+    """Two clicked objects of a scene (None when fewer than two are clickable): each click is
+    the most interior pixel of the object's mask in view 0 (what a 2D detector's box centre or
+    a user's click gives), as normalised (u, v)."""
+    import cv2
+
+    ok = clickable(rec, min_frac)
     if len(ok) < 2:
         return None
-    rng = np.random.default_rng([seed, 7])
+    rng = np.random.default_rng([int(rec['seed']), 7])
     i, j = rng.choice(ok, 2, replace=False)
+    ids = rec['object_id0']
+    h, w = ids.shape
 
     def click(o):
-        vs, us = np.nonzero(ids == o)
-        k = int(rng.integers(len(us)))
-        return [(us[k] + 0.5) / width, (vs[k] + 0.5) / height]
+        dist = cv2.distanceTransform(np.pad(ids == o, 1).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
+        v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
+        return [(u + 0.5) / w, (v + 0.5) / h]
 
-    c1, c2 = np.asarray(objs[i]['centre'], float), np.asarray(objs[j]['centre'], float)
-    T0 = s['cam_to_world'][0]
-    return s, dict(
-        seed=int(seed), kind=s['kind'], clicks=np.array([click(i), click(j)], np.float32),
-        centre=c1, centre2=c2, size=np.sort(np.asarray(objs[i]['dims'], float))[::-1].copy(),
-        distance=float(np.linalg.norm(c1 - c2)), cam0=T0, cam_distance=float(np.linalg.norm(c1 - T0[:3, 3])))
+    c1, c2 = rec['obj_centre'][i], rec['obj_centre'][j]
+    T0 = rec['cam_to_world'][0]
+    return dict(clicks=np.array([click(i), click(j)], np.float32), centre=c1, centre2=c2,
+                size=np.sort(rec['obj_dims'][i])[::-1].copy(), distance=float(np.linalg.norm(c1 - c2)),
+                cam0=T0, cam_distance=float(np.linalg.norm(c1 - T0[:3, 3])))
 
 
 def compute_tokens(rec, s, seed):
@@ -205,29 +273,30 @@ def compute_tokens(rec, s, seed):
 
 
 def build_split(rec, seed0, n, cache_dir, width, height, min_frac, log=print):
-    """n scenes (kinds in turn) from seeds seed0, seed0+1, ... skipping unusable ones."""
+    """n usable scenes (kinds in turn) from seeds seed0, seed0+1, ...; cached per seed."""
     os.makedirs(cache_dir, exist_ok=True)
     items, seed, t0, computed = [], seed0, time.perf_counter(), 0
     while len(items) < n:
         kind = KINDS[len(items) % len(KINDS)]
         path = os.path.join(cache_dir, f'{seed}_{kind}.npz')
+        item = None
         if os.path.isfile(path):
             z = np.load(path, allow_pickle=False)
-            if z['usable']:
-                items.append({k: z[k] for k in z.files})
-        else:
-            r = make_scene(seed, kind, width, height, min_frac)
-            if r is None:
-                np.savez(path, usable=False)
-            else:
-                s, item = r
+            item = {k: z[k] for k in z.files}
+            if 'tok_a' not in item and len(clickable(item, min_frac)) >= 2:
+                item = None          # cached as unusable under another --min-frac
+        if item is None:
+            s, item = render_scene(seed, kind, width, height)
+            if len(clickable(item, min_frac)) >= 2:
                 item['tok_a'], item['tok_b'] = compute_tokens(rec, s, seed)
-                item['usable'] = True
-                np.savez(path, **item)
-                items.append({k: np.asarray(v) for k, v in item.items()})
                 computed += 1
                 if computed % 25 == 0:
-                    log(f'  tokens for {len(items)}/{n} scenes ({time.perf_counter() - t0:.0f} s)')
+                    log(f'  tokens for {len(items) + 1}/{n} scenes ({time.perf_counter() - t0:.0f} s)')
+            np.savez(path, **item)
+        tg = pick_targets(item, min_frac) if 'tok_a' in item else None
+        if tg is not None:
+            items.append({k: np.asarray(v) for k, v in {**item, **tg}.items()
+                          if k not in ('object_id0', 'obj_centre', 'obj_dims')})
         seed += 1
     return items
 
@@ -289,7 +358,7 @@ def prepare(batch, idx, gen=None):
 def loss_fn(pred, tgt, cam_distance):
     # errors relative to the camera distance, so tabletops and rooms weigh alike
     w = 1.0 / cam_distance.clamp(min=0.1)
-    per = ((pred['centre'] - tgt['centre']).abs().sum(1) + (pred['centre2'] - tgt['centre2']).abs().sum(1)
+    per = ((pred['centre'] - tgt['centre']).norm(dim=1) + (pred['centre2'] - tgt['centre2']).norm(dim=1)
            + (pred['size'] - tgt['size']).abs().sum(1) + (pred['distance'] - tgt['distance']).abs())
     return (per * w).mean()
 
