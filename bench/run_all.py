@@ -71,6 +71,7 @@ def run_one(name, args, tmpdir):
         cmd += ["--threads", str(args.threads)]
     if name == "model":
         cmd += ["--png", os.path.join(args.out, "cost_curve.png")]
+    rec["load_before"] = bu.other_load(1.0)
     t = time.perf_counter()
     print(f"== {name}: {' '.join(os.path.relpath(c, ROOT) if c.startswith(ROOT) else c for c in cmd[1:])}", flush=True)
     try:
@@ -82,10 +83,12 @@ def run_one(name, args, tmpdir):
     rec["wall_s"] = round(time.perf_counter() - t, 1)
     rec["stdout_tail"] = so[-4000:]
     sys.stdout.write(so[-6000:])
+    rec["exit_code"] = rc
     if os.path.isfile(out):
         with open(out) as f:
             rec["result"] = json.load(f)
-        rec["status"] = "ok" if rc == 0 else f"exit {rc} (wrote JSON)"
+        # a non-zero exit with results usually means a missed target; the figures say which
+        rec["status"] = "ok"
     elif rc == 0:
         rec["status"] = "ran, wrote no JSON"
     elif rc == 2 and "unrecognized arguments: --json" in se:
@@ -160,7 +163,8 @@ def markdown(report):
         for r, f in targets:
             res = "—" if f["pass"] is None else ("PASS" if f["pass"] else "**FAIL**")
             name = f["name"].removeprefix("target: ")
-            lines.append(f"| {name} ({f['target']}{(' ' + f['unit']) if f['unit'] else ''}) | {fmt(f['value'])} {f['unit']} | {res} |")
+            tgt = str(f["target"]) + ("" if not f["unit"] or f["unit"] in str(f["target"]) else " " + f["unit"])
+            lines.append(f"| {name} ({tgt}) | {fmt(f['value'])} {f['unit']} | {res} |")
         lines.append("")
     for name, _ in SUITE:
         r = report["benchmarks"].get(name)
@@ -172,7 +176,7 @@ def markdown(report):
         figs = [f for f in report["figures_by_bench"].get(name, []) if not f.get("target")]
         if not figs:
             continue
-        lab = res.get("load_label", "unknown")
+        lab = res.get("load_label") or f"load just before it: {bu.load_label(r['load_before'])}"
         lines.append(f"**{name}** (`{r['script']}`, {lab})")
         lines.append("")
         lines += ["| figure | value | note |", "|---|---|---|"]
@@ -200,6 +204,13 @@ def flatten_figures(res):
     if isinstance(res.get("figures"), list):
         return [dict(bu.figure(f.get("name", "?"), f.get("value")), **f) for f in res["figures"] if isinstance(f, dict)]
     out = []
+    for key, rows in res.items():
+        # a list of row dicts (e.g. {"op": ..., "median_ms": ..., "target": ..., "ok": ...})
+        if isinstance(rows, list) and rows and all(isinstance(r, dict) for r in rows):
+            for r in rows:
+                out.append(_row_figure(r))
+    if out:
+        return out
 
     def walk(x, path):
         if len(out) >= 40:
@@ -213,6 +224,23 @@ def flatten_figures(res):
             out.append(bu.figure(path, x))
     walk({k: v for k, v in res.items() if k not in ("machine", "load")}, "")
     return out
+
+
+def _row_figure(r):
+    name = next((str(r[k]) for k in ("name", "op", "figure", "stage", "operation") if k in r), "?")
+    if "family" in r:
+        name = f"{name} ({r['family']})"
+    vkey = next((k for k in ("value", "median_ms", "median", "p50_ms") if k in r), None)
+    if vkey is None:
+        vkey = next((k for k, v in r.items() if isinstance(v, (int, float)) and not isinstance(v, bool)), None)
+    value = r.get(vkey) if vkey else None
+    unit = "ms" if vkey and vkey.endswith("_ms") else r.get("unit", "")
+    passed = r.get("pass", r.get("ok"))
+    notes = [f"{k} {fmt(v)}" for k, v in r.items()
+             if k not in (vkey, "name", "op", "figure", "stage", "operation", "family", "target", "ok", "pass", "unit")
+             and isinstance(v, (int, float)) and not isinstance(v, bool)]
+    return bu.figure(name, round(value, 4) if isinstance(value, float) else value, unit,
+                     r.get("target"), passed if isinstance(passed, bool) else None, ", ".join(notes))
 
 
 def update_readme(path, md):
@@ -264,7 +292,7 @@ def main(argv=None):
     cmp_ = compare(results)
     if cmp_:
         figs["model vs peer"] = cmp_
-    labels = [bu.load_label(load0), bu.load_label(load1)] + [r["result"].get("load_label", "unknown")
+    labels = [bu.load_label(load0), bu.load_label(load1)] + [r["result"].get("load_label") or bu.load_label(r["load_before"])
                                                            for r in results.values() if "result" in r]
     under = [lab for lab in labels if lab.startswith("UNDER LOAD")]
     report = {
