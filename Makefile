@@ -1,6 +1,7 @@
 # make test  - set up .venv if needed, (re)install magp_ros, run the whole test suite
 # make demo  - set up likewise, then run the replay on the shipped sample bag
 # make bench - set up likewise, then run the benchmarks (bench/run_all.py)
+# make weights - retrain the shipped model from scratch (two phases, ~110 min on 2 cores)
 #
 # The venv is the install prefix: pip installs the package into it for real
 # (not editable) each run, so .venv holds share/ament_index/.../magp_ros,
@@ -22,7 +23,7 @@ unexport ROS_LOCALHOST_ONLY
 
 PYTEST_ARGS ?=
 
-.PHONY: all install test demo bench clean
+.PHONY: all install test demo bench weights clean
 
 all: test
 
@@ -58,6 +59,13 @@ $(BENCH_STAMP): requirements-bench.txt $(REQS_STAMP)
 
 bench: install $(BENCH_STAMP)
 	$(PY) bench/run_all.py $(BENCH_ARGS)
+
+# Reproduce the shipped weights: the two phases they were trained in (about 110 min on 2 cores).
+WEIGHTS_RUN ?= runs/magp
+weights: install
+	$(VENV)/lib/magp_ros/magp_train --config magp_ros/weights/train_config.yaml --out $(WEIGHTS_RUN) --stop-step 1836
+	$(VENV)/lib/magp_ros/magp_train --config magp_ros/weights/train_phase2.yaml --out $(WEIGHTS_RUN) \
+		--resume $(WEIGHTS_RUN)/last.pt --stop-step 4070 --export $(WEIGHTS_RUN)/magp.safetensors
 
 clean:
 	rm -rf build/lib build/bdist.* build/pip_launchers magp_ros.egg-info

@@ -209,7 +209,7 @@ def save_weights(model, path, meta):
     os.replace(tmp, path)
 
 
-def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, export=None):
+def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, export=None, stop_step=None):
     os.makedirs(out_dir, exist_ok=True)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
@@ -259,7 +259,7 @@ def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, ex
             print(json.dumps(rec), flush=True)
             log.write(json.dumps(rec) + "\n")
             log.flush()
-        done = step >= cfg.steps or (budget_min is not None and time.time() - t0 > budget_min * 60)
+        done = step >= cfg.steps or (stop_step is not None and step >= stop_step) or (budget_min is not None and time.time() - t0 > budget_min * 60)
         if step % cfg.ckpt_every == 0 or done:
             checkpoint()
         if done:
@@ -274,6 +274,7 @@ def main(argv=None):
     ap.add_argument("--out", default="runs/magp", help="run folder: log.jsonl, last.pt")
     ap.add_argument("--budget-min", type=float, help="stop after this many minutes of wall time")
     ap.add_argument("--steps", type=int, help="override total steps (cosine schedule length)")
+    ap.add_argument("--stop-step", type=int, help="stop at this step (the schedule still spans --steps)")
     ap.add_argument("--resume", help="checkpoint to continue from (last.pt)")
     ap.add_argument("--init", help="safetensors weights to start from")
     ap.add_argument("--export", help="write safetensors weights here at every checkpoint")
@@ -281,7 +282,7 @@ def main(argv=None):
     cfg = load_config(a.config)
     if a.steps:
         cfg.steps = a.steps
-    train(cfg, a.out, budget_min=a.budget_min, resume=a.resume, init=a.init, export=a.export)
+    train(cfg, a.out, budget_min=a.budget_min, resume=a.resume, init=a.init, export=a.export, stop_step=a.stop_step)
     return 0
 
 
