@@ -978,6 +978,9 @@ def replay(args):
         last_stamp = None
         period_ns = int(NS / params.max_rate) if params.max_rate > 0 else 0
         old_term = signal.signal(signal.SIGTERM, _on_sigterm)
+        # Also when started with SIGINT ignored (a background job): an interrupt must still
+        # remove the incomplete output.
+        old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
         bar = None
         status = EXIT_OK
         try:
@@ -1089,6 +1092,7 @@ def replay(args):
             raise
         finally:
             signal.signal(signal.SIGTERM, old_term)
+            signal.signal(signal.SIGINT, old_int)
 
         wall = time.perf_counter() - t_start
         stats.update(

@@ -22,7 +22,8 @@ BAGS = ROOT / 'bags'
 TABLETOP = BAGS / 'tabletop_rgbd_2cam'
 ROOM = BAGS / 'room_rgb_3cam'
 ROOM_SQLITE = BAGS / 'room_rgb_3cam_sqlite3'
-FAST = ['-q', '-p', 'num_threads=1']
+# A small model input keeps the runs short; what is tested does not depend on it.
+FAST = ['-q', '-p', 'num_threads=1', '-p', 'resolution=128']
 
 
 def run(capsys, *args):

@@ -12,6 +12,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TABLETOP = ROOT / 'bags' / 'tabletop_rgbd_2cam'
+FAST = ('-p', 'num_threads=1', '-p', 'resolution=128')  # small model input: short runs
 
 
 def _wait_for(cond, timeout, proc=None, what=''):
@@ -35,8 +36,8 @@ def _started_writing(tmp):
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_run_removes_its_temp_output(start_executable, tmp_path, sig):
     out = tmp_path / 'out'
-    proc = start_executable('magp_replay', TABLETOP, '-o', out, '-p', 'num_threads=1')
-    _wait_for(_started_writing(tmp_path), 240, proc, 'the first sets were written')
+    proc = start_executable('magp_replay', TABLETOP, '-o', out, *FAST)
+    _wait_for(_started_writing(tmp_path), 200, proc, 'the first sets were written')
     proc.send_signal(sig)
     assert proc.wait(timeout=60) == 130, proc.read_log()
     assert 'interrupted' in proc.read_log()
@@ -46,8 +47,8 @@ def test_interrupted_run_removes_its_temp_output(start_executable, tmp_path, sig
 
 def test_killed_run_leaves_only_a_marked_temp_dir(start_executable, tmp_path):
     out = tmp_path / 'out'
-    proc = start_executable('magp_replay', TABLETOP, '-o', out, '-p', 'num_threads=1')
-    _wait_for(_started_writing(tmp_path), 240, proc, 'the first sets were written')
+    proc = start_executable('magp_replay', TABLETOP, '-o', out, *FAST)
+    _wait_for(_started_writing(tmp_path), 200, proc, 'the first sets were written')
     proc.kill()
     proc.wait(timeout=30)
     assert not out.exists()
@@ -58,9 +59,8 @@ def test_killed_run_leaves_only_a_marked_temp_dir(start_executable, tmp_path):
     with pytest.raises(Exception):
         AnyReader([tmp / 'out']).open()
     # The next run clears the leftover and finishes.
-    proc = start_executable('magp_replay', TABLETOP, '-o', out, '--max-sets', '1', '-q',
-                            '-p', 'num_threads=1')
-    assert proc.wait(timeout=300) == 0, proc.read_log()
+    proc = start_executable('magp_replay', TABLETOP, '-o', out, '--max-sets', '1', '-q', *FAST)
+    assert proc.wait(timeout=200) == 0, proc.read_log()
     assert (out / 'metadata.yaml').exists() and not tmp.exists()
 
 
