@@ -461,7 +461,7 @@ def run(args):
 def _run(args):
     threads = args.threads or os.cpu_count()
     q = args.quick
-    iters = args.iters or (3 if q else 30)
+    iters = args.iters or (3 if q else 25)
     load_before = bu.other_load(0.5 if q else 1.5)
     from magp_ros.reconstructor import DEFAULT_RESOLUTION
 
@@ -480,11 +480,13 @@ def _run(args):
     for bf16 in (False, True):
         for res, side in ((res0, IN_SIZE), (2 * res0, 2 * IN_SIZE)):
             for v in (1, 2, 4):
+                if bf16 and res != res0 and v != 2:
+                    continue                     # bf16 at 2x: 2 views is enough to see the trend
                 configs.append({"views": v, "res": res, "in": side, "bf16": bf16, "setting": "full"})
     configs.append({"views": 2, "res": res0, "in": IN_SIZE, "bf16": False, "setting": "image"})
     for c in configs:
         c.update(iters=iters if c["res"] == res0 else max(3, iters // 3), warmup=1 if q else 3,
-                 max_s=20 if q else 60)
+                 max_s=20 if q else 40)
         details["configs"].append(W("config", c))
 
     shapes = {}
@@ -497,7 +499,7 @@ def _run(args):
                                        "sizes": (256, 512, 1024) if q else (256, 512, 1024, 2048)})
     details["curve"] = W("curve", {"res": res0, "views": list(range(1, 5 if q else 9)),
                                    "resolutions": [128, 192, 256] if q else [128, 192, 256, 320, 384],
-                                   "iters": 2 if q else 7})
+                                   "iters": 2 if q else 5})
     details["bf16_accuracy"] = W("bf16acc", {"samples": 1 if q else 4, "eval_n": 1 if q else 6})
     details["profile"] = W("profile", {"iters": 2 if q else 10})
     load_after = bu.other_load(0.5 if q else 1.5)
