@@ -59,7 +59,13 @@ class PolicyExample(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    import argparse
+    from rclpy.utilities import remove_ros_args
+    argv = list(sys.argv if args is None else ['magp_policy_example', *args])
+    argparse.ArgumentParser(
+        prog='magp_policy_example', formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__).parse_args(remove_ros_args(argv)[1:])  # --help exits before ROS
+    rclpy.init(args=argv)
     node = None
     try:
         node = PolicyExample()
