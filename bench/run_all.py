@@ -56,6 +56,44 @@ def script_options(script):
     return {w.strip(",[]") for w in p.stdout.split() if w.startswith("--")}
 
 
+def run_streaming(cmd, timeout):
+    """Run cmd; its stderr (progress) goes to our stderr as it comes and is kept, its stdout is
+    kept. -> (exit code or 'timeout', stdout, stderr)."""
+    import threading
+
+    # own process group, so a timeout also ends the script's worker processes
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    out, err = [], []
+
+    def pump():
+        for line in p.stderr:
+            err.append(line)
+            sys.stderr.write("   " + line)
+            sys.stderr.flush()
+
+    threads = [threading.Thread(target=pump, daemon=True),
+               threading.Thread(target=lambda: out.append(p.stdout.read()), daemon=True)]
+    for t in threads:
+        t.start()
+    import signal
+
+    try:
+        rc = p.wait(timeout=timeout)
+    except KeyboardInterrupt:
+        os.killpg(p.pid, signal.SIGINT)      # not in our process group: pass Ctrl-C on
+        p.wait()
+        raise
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+        rc = "timeout"
+        err.append(f"timed out after {timeout} s\n")
+    for t in threads:
+        t.join(5)
+    return rc, "".join(out), "".join(err)
+
+
 def run_one(name, args, tmpdir):
     script = os.path.join(BENCH, f"bench_{name}.py")
     rec = {"name": name, "script": os.path.relpath(script, ROOT)}
@@ -74,12 +112,7 @@ def run_one(name, args, tmpdir):
     rec["load_before"] = bu.other_load(1.0)
     t = time.perf_counter()
     print(f"== {name}: {' '.join(os.path.relpath(c, ROOT) if c.startswith(ROOT) else c for c in cmd[1:])}", flush=True)
-    try:
-        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=args.timeout)
-        rc, so, se = p.returncode, p.stdout, p.stderr
-    except subprocess.TimeoutExpired as e:
-        rc, so, se = "timeout", (e.stdout or b"").decode(errors="replace") if isinstance(e.stdout, bytes) else (e.stdout or ""), \
-            f"timed out after {args.timeout} s"
+    rc, so, se = run_streaming(cmd, args.timeout)
     rec["wall_s"] = round(time.perf_counter() - t, 1)
     rec["stdout_tail"] = so[-4000:]
     sys.stdout.write(so[-6000:])
