@@ -13,8 +13,9 @@ bag length, sampling its RSS every 0.2 s:
 - sets/s over the processing loop (model loading and summary excluded) and wall time,
 - the share of each stage (decode, model, backproject, serialise, write; 'read+sync' is the
   rest of the loop),
-- RSS after the first 10 % of sets vs at the end, and the peak, for the --short and the
-  --sets bag: memory is flat when neither grows with the bag's length.
+- the highest RSS over the middle third of the sets vs over the last third (after the
+  allocator has warmed up), and the peak, for the --short and the --sets bag: memory is
+  flat when neither grows with the bag's length.
 """
 from __future__ import annotations
 
@@ -140,13 +141,16 @@ def worker(args):
     stop.set()
     th.join()
     n = stats['sets_processed']
-    warm = [r for _, r, k in samples if k >= max(1, n // 10)]
+    # The allocator and caches warm up over the first sets; after that RSS should stay put:
+    # compare the highest RSS of the middle third of the sets with that of the last third.
+    mid = [r for _, r, k in samples if n / 3 <= k < 2 * n / 3]
+    last = [r for _, r, k in samples if k >= 2 * n / 3]
     rec = {
         'sets': n, 'status': status, 'bag_mb': round(bag_mb, 1), 'make_bag_s': round(make_s, 1),
         'sets_per_s': stats['sets_per_s'], 'loop_s': stats['loop_s'], 'wall_s': stats['wall_s'],
         'timings_s': stats['timings_s'], 'output_mb': stats['output_bytes'] / 1e6,
-        'rss_after_10pct_mb': warm[0] if warm else None,
-        'rss_end_mb': warm[-1] if warm else None,
+        'rss_mid_third_mb': max(mid) if mid else None,
+        'rss_last_third_mb': max(last) if last else None,
         'rss_peak_mb': bu.peak_rss_mb(),
         'rss_samples': [(round(t - samples[0][0], 2), round(r, 1), k) for t, r, k in samples],
     }
@@ -184,7 +188,7 @@ def main():
     stages = dict(busy)
     stages['read+sync'] = max(0.0, long['loop_s'] - sum(busy.values()))
     share = {k: round(100 * v / long['loop_s'], 1) for k, v in stages.items()}
-    growth_long = long['rss_end_mb'] - long['rss_after_10pct_mb']
+    growth_long = long['rss_last_third_mb'] - long['rss_mid_third_mb']
     peak_diff = long['rss_peak_mb'] - short['rss_peak_mb']
     rate = long['sets_per_s']
     print(f'magp_replay, 2 cameras {W}x{H} RGB-D, {args.sets} sets, device {args.device}, '
@@ -195,9 +199,9 @@ def main():
     print(f'  per set                {1000 * long["loop_s"] / max(1, long["sets"]):.0f} ms; '
           f'without the model {1000 * (long["loop_s"] - busy.get("model", 0)) / max(1, long["sets"]):.0f} ms')
     print(f'  input bag              {long["bag_mb"]:.0f} MB; output {long["output_mb"]:.0f} MB')
-    print(f'  RSS {args.sets} sets       after 10 % {long["rss_after_10pct_mb"]:.0f} MB, '
-          f'end {long["rss_end_mb"]:.0f} MB (growth {growth_long:+.0f} MB), peak '
-          f'{long["rss_peak_mb"]:.0f} MB')
+    print(f'  RSS {args.sets} sets       max over sets 1/3-2/3 {long["rss_mid_third_mb"]:.0f} MB, '
+          f'over the last third {long["rss_last_third_mb"]:.0f} MB (growth {growth_long:+.0f} '
+          f'MB), peak {long["rss_peak_mb"]:.0f} MB')
     print(f'  RSS {args.short} sets        peak {short["rss_peak_mb"]:.0f} MB '
           f'(long - short: {peak_diff:+.0f} MB)')
     flat = abs(growth_long) < 100 and abs(peak_diff) < 100
