@@ -105,7 +105,8 @@ class ProbeHead(nn.Module):
         self.mix = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 1))
         self.pull = nn.Parameter(torch.full((2,), 3.0))         # softplus(3) ~ 3 per patch^2
         self.other_view = nn.Parameter(torch.tensor(-2.0))
-        per_obj = dim * n_queries // 2
+        q = n_queries // 2
+        per_obj = dim * q + q + q * (q - 1) // 2
         self.out = nn.Sequential(nn.LayerNorm(per_obj), nn.Linear(per_obj, 128), nn.GELU(), nn.Linear(128, 4))
         self.log_scale = nn.Sequential(nn.LayerNorm(dim * n_queries), nn.Linear(dim * n_queries, 1))
         for m in (self.out[-1], self.log_scale[-1]):
@@ -161,11 +162,19 @@ class ProbeHead(nn.Module):
         alpha = logits.softmax(-1)
         anchors = g[:, :, 1:, -m:].reshape(b, v * (t - 1), m)
         read = torch.einsum('bqn,bnc->bqc', alpha, anchors)                                  # (B,Q,4)
+        # extent of what each pointer covers: sqrt of the trace of its anchors' covariance
+        sq = torch.einsum('bqn,bn->bq', alpha, (anchors[..., :3] ** 2).sum(-1))
+        spread = (sq - (read[..., :3] ** 2).sum(-1)).clamp(min=0).add(1e-8).sqrt()            # (B,Q)
         ho = h.reshape(b, 2, -1, h.shape[-1])                                                 # (B,2,q,D)
         w = self.mix(ho).softmax(2)                                                           # (B,2,q,1)
+        pts = read[..., :3].reshape(b, 2, -1, 3)
         read = (w * read.reshape(b, 2, -1, m)).sum(2)                                         # (B,2,4)
         p, d = read[..., :3], read[..., 3:].clamp(min=1e-3)
-        y = self.out(ho.flatten(2))                                                           # (B,2,4)
+        # rigid-invariant, scale-free shape cues: spreads and pointer-to-pointer distances / d
+        iu = torch.triu_indices(pts.shape[2], pts.shape[2], 1, device=g.device)
+        pair = (pts[:, :, :, None] - pts[:, :, None]).norm(dim=-1)[:, :, iu[0], iu[1]]        # (B,2,q(q-1)/2)
+        shape = torch.log(torch.cat([spread.reshape(b, 2, -1), pair], -1) / d + 1e-2)
+        y = self.out(torch.cat([ho.flatten(2), shape], -1))                                   # (B,2,4)
         cam0 = g[:, 0, 0, -m:-1]                                                              # camera 0 centre
         ray = F.normalize(p - cam0[:, None], dim=-1)
         scale = self.log_scale(h.flatten(1)).exp()[:, :, None]                                # (B,1,1)
