@@ -292,6 +292,37 @@ def update_readme(path, md):
     return True
 
 
+def write_report(args, results, load0, load1, torch_version, final):
+    figs = {n: flatten_figures(r["result"]) for n, r in results.items() if "result" in r}
+    cmp_ = compare(results)
+    if cmp_:
+        figs["model vs peer"] = cmp_
+    labels = [bu.load_label(load0)] + ([bu.load_label(load1)] if load1 else [])
+    labels += [r["result"].get("load_label") or bu.load_label(r["load_before"]) for r in results.values() if "result" in r]
+    under = [lab for lab in labels if lab.startswith("UNDER LOAD")]
+    report = {
+        "machine": bu.machine_info(),
+        "torch": torch_version,
+        "threads": args.threads or os.cpu_count(),
+        "quick": args.quick,
+        "complete": final,
+        "load_label": under[0] if under else ("quiet" if all(lab == "quiet" for lab in labels) else "unknown"),
+        "load_start": load0, "load_end": load1,
+        "benchmarks": results,
+        "figures_by_bench": figs,
+    }
+    png = os.path.join(args.out, "cost_curve.png")
+    if "model" in results and "result" in results["model"] and os.path.isfile(png):
+        report["png"] = os.path.relpath(png, ROOT)
+    md = markdown(report)
+    if not final:
+        md = "**Partial: the run is still going or was interrupted.**\n\n" + md
+    bu.write_json(os.path.join(args.out, "bench.json"), report)
+    with open(os.path.join(args.out, "bench.md"), "w") as f:
+        f.write(md + "\n")
+    return md
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="tiny iteration counts (smoke test; not for quoting)")
@@ -319,32 +350,10 @@ def main(argv=None):
             if only and name not in only:
                 continue
             results[name] = run_one(name, args, tmp)
+            # results so far, so an interrupted run still leaves what it measured
+            write_report(args, results, load0, None, torch.__version__, final=False)
     load1 = bu.other_load(2.0)
-
-    figs = {n: flatten_figures(r["result"]) for n, r in results.items() if "result" in r}
-    cmp_ = compare(results)
-    if cmp_:
-        figs["model vs peer"] = cmp_
-    labels = [bu.load_label(load0), bu.load_label(load1)] + [r["result"].get("load_label") or bu.load_label(r["load_before"])
-                                                           for r in results.values() if "result" in r]
-    under = [lab for lab in labels if lab.startswith("UNDER LOAD")]
-    report = {
-        "machine": bu.machine_info(),
-        "torch": torch.__version__,
-        "threads": args.threads or os.cpu_count(),
-        "quick": args.quick,
-        "load_label": under[0] if under else ("quiet" if all(lab == "quiet" for lab in labels) else "unknown"),
-        "load_start": load0, "load_end": load1,
-        "benchmarks": results,
-        "figures_by_bench": figs,
-    }
-    png = os.path.join(args.out, "cost_curve.png")
-    if "model" in results and "result" in results["model"] and os.path.isfile(png):
-        report["png"] = os.path.relpath(png, ROOT)
-    md = markdown(report)
-    bu.write_json(os.path.join(args.out, "bench.json"), report)
-    with open(os.path.join(args.out, "bench.md"), "w") as f:
-        f.write(md + "\n")
+    md = write_report(args, results, load0, load1, torch.__version__, final=True)
     if args.readme and update_readme(args.readme, md):
         print(f"updated the bench block of {os.path.relpath(args.readme, ROOT)}")
     print()
