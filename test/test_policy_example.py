@@ -49,7 +49,7 @@ def test_example_publishes_metric_target_position(magp_executable, ros_env, tmp_
         args += ['-p', f'weights:={WEIGHTS}']
     node = NodeProcess(magp_executable('magp_node'), args, ros_env, tmp_path / 'magp_node.log')
     example = NodeProcess(magp_executable('magp_policy_example'),
-                          ['--ros-args', '-p', f'target_uv:=[{uv[0]!r}, {uv[1]!r}]'],
+                          ['--ros-args', '-p', f'target_uv:=[{float(uv[0])!r}, {float(uv[1])!r}]'],
                           ros_env, tmp_path / 'magp_policy_example.log')
     rig = Rig(CAMERAS, scene)
     got = []
