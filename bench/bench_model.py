@@ -390,7 +390,7 @@ WORKERS = {"config": worker_config, "ceiling": worker_ceiling, "curve": worker_c
 
 # ============================================================================ driver side
 
-def draw_curve(curve, path):
+def draw_curve(curve, path, label=""):
     """Two panels (time vs views, time vs resolution), stacked by stage, drawn with OpenCV
     (no plotting dependency)."""
     import cv2
@@ -446,6 +446,8 @@ def draw_curve(curve, path):
         cv2.putText(img, name, (lx + 20, H - 28), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
         lx += 40 + 9 * len(name)
     cv2.putText(img, "black: total", (lx, H - 28), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    if label:
+        cv2.putText(img, label[:150], (80, H - 6), font, 0.4, (0, 0, 200) if label != "quiet" else (0, 0, 0), 1, cv2.LINE_AA)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     cv2.imwrite(path, img)
 
@@ -503,8 +505,10 @@ def _run(args):
     details["bf16_accuracy"] = W("bf16acc", {"samples": 1 if q else 4, "eval_n": 1 if q else 6})
     details["profile"] = W("profile", {"iters": 2 if q else 10})
     load_after = bu.other_load(0.5 if q else 1.5)
+    load = max(load_before, load_after, key=lambda x: x["other_cores_busy"])
     if args.png:
-        draw_curve(details["curve"], args.png)
+        m = bu.machine_info()
+        draw_curve(details["curve"], args.png, f"{m['date_utc']}, {threads} threads, {bu.load_label(load)}")
         details["png"] = os.path.relpath(args.png, os.path.dirname(os.path.dirname(HERE)))
     load = max(load_before, load_after, key=lambda x: x["other_cores_busy"])
     return {"name": "model", "load": load, "load_label": bu.load_label(load),
