@@ -464,7 +464,12 @@ class MAGP(nn.Module):
 
         kp = k_mask & pose_mask
         sweep_mask = kp & (kp.sum(1, keepdim=True) >= 2)                       # needs >= 2 posed views
-        cost, sweep_logd, sweep_conf = self.plane_sweep(images, K, T_rel, sweep_mask)
+        if sweep_mask.any():
+            cost, sweep_logd, sweep_conf = self.plane_sweep(images, K, T_rel, sweep_mask)
+        else:  # nothing to triangulate: skip the sweep's O(V^2) warps (its output would be zeros)
+            hs, ws = H // cfg.sweep_stride, W // cfg.sweep_stride
+            cost = images.new_zeros(b, v, cfg.sweep_planes, hs, ws)
+            sweep_logd = sweep_conf = images.new_zeros(b, v, 1, hs, ws)
         cost_p = F.adaptive_avg_pool2d(cost.flatten(0, 1), (hp, wp)).flatten(2).transpose(1, 2)
         flag = sweep_mask.flatten()[:, None, None].float().expand(-1, hp * wp, 1)
         tok = tok + self.sweep_embed(torch.cat([cost_p, flag], -1)).view(b, v, hp * wp, -1)
