@@ -4,11 +4,11 @@
     python -m magp_ros.probe --save-head magp_ros/weights/probe.safetensors
 
 On held-out synthetic scenes (seeds >= 2e9; MAGP trains on small seeds) with 2 cameras, a
-small head that reads only tokens (MetricGrounding with learnable query tokens, then an MLP)
-learns to predict, for a target object named by a pixel in view 0 (a "click", what a VLM's
-2D grounding or a user gives a policy): its 3D centre, its size (the three edge lengths,
-sorted), and its distance to a second clicked object, all in metres. The same head, with the
-same budget, is trained on each of:
+small head that reads only tokens (ProbeHead: learnable query tokens through MetricGrounding,
+pointers into the tokens, an MLP) learns to answer, for two objects each named by a pixel in
+view 0 (a "click": what a 2D detector, a VLM's pointing or a user gives a policy): the first
+object's 3D centre, its size (three edge lengths, sorted) and the distance between the two
+centres, all in metres. The same head, with the same budget, is trained on each of:
 
   (a) metric: tokens computed with intrinsics, extrinsics and sensor depth given; centre in
       the world frame.
@@ -17,9 +17,11 @@ same budget, is trained on each of:
   (c) relative: the tokens of (a) with the metric anchor channels divided by the scene's
       median patch depth, a stand-in for geometry known only up to scale.
 
-Every scene gets a random rigid change of world frame in training (rotation about z, shift),
-so the head has to read positions from the tokens rather than memorise where tables are.
-Tokens are cached under runs/probe/ keyed by the weights' hash, so reruns are cheap.
+Test questions are fixed per scene (objects drawn by the seed, clicked at their most interior
+pixel). Training draws a random object pair and random interior clicks per step, and a random
+rigid change of world frame (rotation about z, shift), so the head has to read positions from
+the tokens rather than memorise where tables are. Tokens and masks are cached under
+runs/probe/ keyed by the weights' hash, so reruns only retrain the heads.
 """
 from __future__ import annotations
 
@@ -103,7 +105,9 @@ class ProbeHead(nn.Module):
         self.point_q = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, point_dim))
         self.point_k = nn.Sequential(nn.LayerNorm(feat_dim), nn.Linear(feat_dim, point_dim))
         self.mix = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 1))
-        self.pull = nn.Parameter(torch.full((2,), 3.0))         # softplus(3) ~ 3 per patch^2
+        # pull towards the click per query: some start local, some broad (an object's extent)
+        q = n_queries // 2
+        self.pull = nn.Parameter(torch.log(torch.expm1(torch.logspace(math.log10(3.0), -1.5, q))).repeat(2))
         self.other_view = nn.Parameter(torch.tensor(-2.0))
         q = n_queries // 2
         per_obj = dim * q + q + q * (q - 1) // 2
@@ -153,7 +157,7 @@ class ProbeHead(nn.Module):
         # (other views: a learnable constant), content decides the rest
         prior = torch.cat([-0.5 * d2, torch.zeros(b, 2, (v - 1) * (t - 1), dtype=g.dtype, device=g.device)], 2)
         q_per = h.shape[1] // 2
-        pull = F.softplus(self.pull).repeat_interleave(q_per)[None, :, None]                  # (1,Q,1)
+        pull = F.softplus(self.pull)[None, :, None]                                           # (1,Q,1)
         other = torch.cat([torch.zeros(t - 1, device=g.device), torch.ones((v - 1) * (t - 1), device=g.device)])
         logits = logits + pull * prior.repeat_interleave(q_per, 1) + self.other_view * other
         if view_mask is not None:
@@ -244,30 +248,40 @@ def clickable(rec, min_frac):
     return np.flatnonzero(counts >= min_frac * ids.size)
 
 
-def pick_targets(rec, min_frac):
-    """Two clicked objects of a scene (None when fewer than two are clickable): each click is
-    the most interior pixel of the object's mask in view 0 (what a 2D detector's box centre or
-    a user's click gives), as normalised (u, v)."""
+def click_pool(rec, min_frac):
+    """Per clickable object of a scene: centre, sorted dims, the most interior pixel of its
+    mask in view 0 and the pixels of its interior half (distance to the mask's edge >= half
+    the largest), as normalised (u, v). Training draws clicks and object pairs from these."""
     import cv2
 
-    ok = clickable(rec, min_frac)
-    if len(ok) < 2:
-        return None
-    rng = np.random.default_rng([int(rec['seed']), 7])
-    i, j = rng.choice(ok, 2, replace=False)
     ids = rec['object_id0']
     h, w = ids.shape
-
-    def click(o):
+    objs = clickable(rec, min_frac)
+    best, near = [], []
+    for o in objs:
         dist = cv2.distanceTransform(np.pad(ids == o, 1).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
         v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
-        return [(u + 0.5) / w, (v + 0.5) / h]
+        best.append([(u + 0.5) / w, (v + 0.5) / h])
+        vs, us = np.nonzero(dist >= 0.5 * dist.max())
+        near.append(np.stack([(us + 0.5) / w, (vs + 0.5) / h], -1).astype(np.float32))
+    return dict(objects=objs, centre=rec['obj_centre'][objs], size=np.sort(rec['obj_dims'][objs], 1)[:, ::-1].copy(),
+                best=np.array(best, np.float32).reshape(-1, 2), near=near)
 
-    c1, c2 = rec['obj_centre'][i], rec['obj_centre'][j]
+
+def pick_targets(rec, min_frac):
+    """The test question of a scene (None when fewer than two objects are clickable): two
+    objects drawn by the scene's seed, each clicked at its most interior pixel in view 0 (what
+    a 2D detector's box centre or a user's click gives), as normalised (u, v)."""
+    pool = click_pool(rec, min_frac)
+    if len(pool['objects']) < 2:
+        return None
+    rng = np.random.default_rng([int(rec['seed']), 7])
+    i, j = rng.choice(len(pool['objects']), 2, replace=False)
+    c1, c2 = pool['centre'][i], pool['centre'][j]
     T0 = rec['cam_to_world'][0]
-    return dict(clicks=np.array([click(i), click(j)], np.float32), centre=c1, centre2=c2,
-                size=np.sort(rec['obj_dims'][i])[::-1].copy(), distance=float(np.linalg.norm(c1 - c2)),
-                cam0=T0, cam_distance=float(np.linalg.norm(c1 - T0[:3, 3])))
+    return dict(clicks=pool['best'][[i, j]], centre=c1, centre2=c2, size=pool['size'][i],
+                distance=float(np.linalg.norm(c1 - c2)), cam0=T0,
+                cam_distance=float(np.linalg.norm(c1 - T0[:3, 3])), pool=pool)
 
 
 def compute_tokens(rec, s, seed):
@@ -304,7 +318,7 @@ def build_split(rec, seed0, n, cache_dir, width, height, min_frac, log=print):
             np.savez(path, **item)
         tg = pick_targets(item, min_frac) if 'tok_a' in item else None
         if tg is not None:
-            items.append({k: np.asarray(v) for k, v in {**item, **tg}.items()
+            items.append({k: v if k == 'pool' else np.asarray(v) for k, v in {**item, **tg}.items()
                           if k not in ('object_id0', 'obj_centre', 'obj_dims')})
         seed += 1
     return items
@@ -314,40 +328,64 @@ def stack(items):
     out = {}
     for k in items[0]:
         vals = [it[k] for it in items]
-        out[k] = np.stack(vals) if np.asarray(vals[0]).ndim else np.array(vals)
+        out[k] = vals if k == 'pool' else np.stack(vals) if np.asarray(vals[0]).ndim else np.array(vals)
     return out
 
 
 def setting_data(d, setting):
-    """Tokens (metric anchors), per-scene anchor divisor and targets in the setting's frame."""
+    """Tokens (metric anchors), per-scene anchor divisor, the frame the setting's targets are
+    in (world, or camera 0 for image-only tokens) and the test targets in that frame."""
     n = len(d['seed'])
-    if setting in ('a', 'c'):
-        tok, c1, c2 = d['tok_a'], d['centre'], d['centre2']
-    else:
-        # image only: the tokens' world is camera 0
-        inv = np.linalg.inv(d['cam0'])
-        tok = d['tok_b']
-        c1 = np.einsum('nij,nj->ni', inv[:, :3, :3], d['centre']) + inv[:, :3, 3]
-        c2 = np.einsum('nij,nj->ni', inv[:, :3, :3], d['centre2']) + inv[:, :3, 3]
+    tok = d['tok_b'] if setting == 'b' else d['tok_a']
+    # image only: the tokens' world is camera 0
+    frame = np.linalg.inv(d['cam0']) if setting == 'b' else np.tile(np.eye(4), (n, 1, 1))
     norm = np.ones(n, np.float32)
     if setting == 'c':
         norm = np.median(tok[:, :, 1:, -1].reshape(n, -1), axis=1).astype(np.float32)
-    return dict(tokens=torch.from_numpy(np.ascontiguousarray(tok, np.float32)),
-                norm=torch.from_numpy(norm), clicks=torch.from_numpy(d['clicks'].astype(np.float32)),
-                centre=torch.from_numpy(c1.astype(np.float32)), centre2=torch.from_numpy(c2.astype(np.float32)),
-                size=torch.from_numpy(d['size'].astype(np.float32)),
-                distance=torch.from_numpy(d['distance'].astype(np.float32)),
-                cam_distance=torch.from_numpy(d['cam_distance'].astype(np.float32)))
+    f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))  # noqa: E731
+    frame_t = f32(frame)
+    return dict(tokens=f32(tok), norm=f32(norm), frame=frame_t, cam0=f32(d['cam0'][:, :3, 3]), pool=d['pool'],
+                clicks=f32(d['clicks']), centre=_apply(frame_t, f32(d['centre'])),
+                centre2=_apply(frame_t, f32(d['centre2'])), size=f32(d['size']), distance=f32(d['distance']),
+                cam_distance=f32(d['cam_distance']))
+
+
+def _apply(T, x):
+    return torch.einsum('bij,bj->bi', T[:, :3, :3], x) + T[:, :3, 3]
+
+
+def sample_questions(batch, idx, gen):
+    """Training questions: a random pair of clickable objects per scene, each clicked at a
+    random pixel of its interior half (more questions than scenes; tokens stay the same)."""
+    clicks, c1, c2, size = [], [], [], []
+    for k in idx.tolist():
+        pool = batch['pool'][k]
+        n = len(pool['objects'])
+        i = int(torch.randint(n, (1,), generator=gen))
+        j = (i + 1 + int(torch.randint(n - 1, (1,), generator=gen))) % n
+        pick = [pool['near'][o][int(torch.randint(len(pool['near'][o]), (1,), generator=gen))] for o in (i, j)]
+        clicks.append(np.stack(pick))
+        c1.append(pool['centre'][i])
+        c2.append(pool['centre'][j])
+        size.append(pool['size'][i])
+    f32 = lambda a: torch.from_numpy(np.asarray(a, np.float32))  # noqa: E731
+    c1w, c2w = f32(c1), f32(c2)
+    return f32(clicks), dict(centre=_apply(batch['frame'][idx], c1w), centre2=_apply(batch['frame'][idx], c2w),
+                             size=f32(size), distance=(c1w - c2w).norm(dim=1)), (c1w - batch['cam0'][idx]).norm(dim=1)
 
 
 def prepare(batch, idx, gen=None):
-    """Batch of scenes idx; with gen, a random rigid change of frame (yaw about z, shift of up
-    to half the median patch depth) applied to anchors and centres. Anchors are then divided
-    by the setting's per-scene divisor."""
+    """Batch of scenes idx -> (tokens, clicks, targets, camera distance). With gen (training):
+    random questions (sample_questions) and a random rigid change of frame (yaw about z,
+    shift of up to half the median patch depth) applied to anchors and centres. Anchors are
+    then divided by the setting's per-scene divisor."""
     tok = batch['tokens'][idx].clone()
-    c1, c2 = batch['centre'][idx].clone(), batch['centre2'][idx].clone()
     m = METRIC_CHANNELS
-    if gen is not None:
+    if gen is None:
+        clicks, cam_d = batch['clicks'][idx], batch['cam_distance'][idx]
+        tgt = {k: batch[k][idx] for k in ('centre', 'centre2', 'size', 'distance')}
+    else:
+        clicks, tgt, cam_d = sample_questions(batch, idx, gen)
         b = len(idx)
         a = (torch.rand(b, generator=gen) * 2 - 1) * math.pi
         R = torch.zeros(b, 3, 3)
@@ -355,13 +393,11 @@ def prepare(batch, idx, gen=None):
         R[:, 2, 2] = 1
         scale = tok[:, :, 1:, -1].flatten(1).median(1).values
         t = (torch.rand(b, 3, generator=gen) * 2 - 1) * 0.5 * scale[:, None]
-        xyz = tok[..., -m:-1]
-        tok[..., -m:-1] = torch.einsum('bij,bvtj->bvti', R, xyz) + t[:, None, None]
-        c1 = torch.einsum('bij,bj->bi', R, c1) + t
-        c2 = torch.einsum('bij,bj->bi', R, c2) + t
+        tok[..., -m:-1] = torch.einsum('bij,bvtj->bvti', R, tok[..., -m:-1]) + t[:, None, None]
+        tgt['centre'] = torch.einsum('bij,bj->bi', R, tgt['centre']) + t
+        tgt['centre2'] = torch.einsum('bij,bj->bi', R, tgt['centre2']) + t
     tok[..., -m:] /= batch['norm'][idx][:, None, None, None]
-    return tok, batch['clicks'][idx], dict(centre=c1, centre2=c2, size=batch['size'][idx],
-                                           distance=batch['distance'][idx])
+    return tok, clicks, tgt, cam_d
 
 
 def loss_fn(pred, tgt, cam_distance):
@@ -384,8 +420,8 @@ def train_head(data, grid, token_dim, steps, batch_size, lr, seed, log=print):
     head.train()
     for step in range(steps):
         idx = torch.randint(n, (batch_size,), generator=gen)
-        tok, clicks, tgt = prepare(data, idx, gen)
-        loss = loss_fn(head(tok, clicks, grid), tgt, data['cam_distance'][idx])
+        tok, clicks, tgt, cam_d = prepare(data, idx, gen)
+        loss = loss_fn(head(tok, clicks, grid), tgt, cam_d)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(head.parameters(), 1.0)
@@ -399,7 +435,7 @@ def train_head(data, grid, token_dim, steps, batch_size, lr, seed, log=print):
 @torch.no_grad()
 def evaluate(head, data, grid, kinds):
     idx = torch.arange(len(data['norm']))
-    tok, clicks, tgt = prepare(data, idx)
+    tok, clicks, tgt, _ = prepare(data, idx)
     pred = head(tok, clicks, grid)
     pos = (pred['centre'] - tgt['centre']).norm(dim=1).numpy()
     size = (pred['size'] - tgt['size']).abs().mean(1).numpy()
@@ -535,7 +571,7 @@ def run(args, log=print):
 
 def add_arguments(p):
     p.add_argument('--weights', default=None, help='MAGP weights (default: shipped)')
-    p.add_argument('--train', type=int, default=300, help='training scenes (default 300)')
+    p.add_argument('--train', type=int, default=500, help='training scenes (default 500)')
     p.add_argument('--test', type=int, default=100, help='test scenes (default 100)')
     p.add_argument('--width', type=int, default=192)
     p.add_argument('--height', type=int, default=144)
