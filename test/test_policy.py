@@ -154,3 +154,44 @@ def test_probe_head_runs_any_view_count_and_round_trips(tmp_path):
     assert torch.equal(loaded(tokens, clicks, (3, 4))['centre'], head(tokens, clicks, (3, 4))['centre'])
     with pytest.raises(ValueError, match='patch grid'):
         head(torch.randn(2, 2, 14, 20), clicks, (3, 4))
+
+
+def test_probe_questions_click_on_their_objects_and_frames_agree():
+    """The probe's questions: clicks land on the named objects' masks, training questions
+    are drawn from the same pool, and (b)'s targets are camera 0's view of the world ones."""
+    import numpy as np
+    from magp_ros import probe
+
+    found = 0
+    for seed in range(probe.TEST_SEED0 + 500, probe.TEST_SEED0 + 520):
+        s, rec = probe.render_scene(seed, 'tabletop', 96, 72)
+        tg = probe.pick_targets(rec, min_frac=0.01)
+        if tg is None:
+            continue
+        found += 1
+        ids = rec['object_id0']
+        for k, centre in ((0, tg['centre']), (1, tg['centre2'])):
+            u, v = tg['clicks'][k] * [96, 72] - 0.5
+            o = int(ids[int(round(v)), int(round(u))])
+            assert o >= 0
+            np.testing.assert_allclose(s['objects'][o]['centre'], centre)
+            if k == 0:
+                np.testing.assert_allclose(tg['size'], np.sort(s['objects'][o]['dims'])[::-1])
+        assert np.isclose(tg['distance'], np.linalg.norm(tg['centre'] - tg['centre2']))
+        item = {**rec, **tg, 'tok_a': np.zeros((2, 5, 8), np.float32), 'tok_b': np.zeros((2, 5, 8), np.float32)}
+        d = probe.stack([item, item])
+        a, b = probe.setting_data(d, 'a'), probe.setting_data(d, 'b')
+        T0 = rec['cam_to_world'][0]
+        np.testing.assert_allclose(a['centre'][0].numpy(), tg['centre'], atol=1e-5)
+        back = T0[:3, :3] @ b['centre'][0].numpy() + T0[:3, 3]
+        np.testing.assert_allclose(back, tg['centre'], atol=1e-4)
+        gen = torch.Generator().manual_seed(0)
+        clicks, q, cam_d = probe.sample_questions(a, torch.tensor([0, 1]), gen)
+        for k in range(2):
+            for c, centre in ((clicks[k, 0], q['centre'][k]), (clicks[k, 1], q['centre2'][k])):
+                u, v = c.numpy() * [96, 72] - 0.5
+                o = int(ids[int(round(v)), int(round(u))])
+                np.testing.assert_allclose(s['objects'][o]['centre'], centre.numpy(), atol=1e-5)
+        if found == 2:
+            break
+    assert found == 2
