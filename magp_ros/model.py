@@ -202,67 +202,85 @@ class DepthEncoder(nn.Module):
 
 class PlaneSweep(nn.Module):
     """Multi-view plane-sweep cost from the given poses (the triangulation cue one camera token
-    cannot carry). ZNCC of 5x5 grey patches between each posed view and the others over
-    log-spaced depth planes in units of s. Fixed features: they need no training to be right."""
+    cannot carry). For every depth plane (log-spaced, in units of s) each source view's grey
+    image is warped into the reference view through the plane's homography, and the two are
+    compared by ZNCC over k x k windows (box filters). Warping the image, not patch features,
+    keeps the window geometry right under the large viewpoint changes of head + wrist rigs.
+    Fixed features: they need no training to be right."""
 
-    def __init__(self, cfg):
+    def __init__(self, cfg, window=5):
         super().__init__()
         self.cfg = cfg
+        self.window = window
         planes = torch.exp(torch.linspace(math.log(cfg.sweep_near), math.log(cfg.sweep_far), cfg.sweep_planes))
         self.register_buffer("planes", planes, persistent=False)
         self.temperature = nn.Parameter(torch.tensor(20.0))
 
-    @staticmethod
-    def features(grey, k=5):
-        """(B*V,1,h,w) -> zero-mean unit-norm k*k patches (B*V,k*k,h,w)."""
-        f = F.unfold(grey, k, padding=k // 2).view(grey.shape[0], k * k, *grey.shape[-2:])
-        f = f - f.mean(1, keepdim=True)
-        return f / (f.norm(dim=1, keepdim=True) + 1e-3)
+    def box(self, x):
+        k = self.window
+        return F.avg_pool2d(F.pad(x, (k // 2,) * 4, mode="replicate"), k, 1)
 
     def forward(self, images, K, T_rel, sweep_mask):
         """images (B,V,3,H,W); K (B,V,3,3) model pixels; T_rel (B,V,4,4) camera->ref with t in
         units of s; sweep_mask (B,V) views taking part. Returns cost (B,V,D,h,w) (0 where not
-        swept), log-depth estimate (B,V,1,h,w), confidence (B,V,1,h,w)."""
+        swept), log-depth estimate (B,V,1,h,w), confidence (B,V,1,h,w) and `reliable`
+        (B,V,1,h,w) bool: a sharp, unambiguous, textured match."""
         cfg = self.cfg
         b, v, _, H, W = images.shape
         st = cfg.sweep_stride
         h, w = H // st, W // st
-        grey = F.avg_pool2d(images.mean(2, keepdim=True).flatten(0, 1), st)    # (BV,1,h,w)
-        feat = self.features(grey).view(b, v, -1, h, w)
         D = self.planes.numel()
+        grey = F.avg_pool2d(images.float().mean(2, keepdim=True).flatten(0, 1), st).view(b, v, 1, h, w)
+        mean = self.box(grey.flatten(0, 1))
+        var = (self.box(grey.flatten(0, 1) ** 2) - mean ** 2).clamp(min=0).view(b, v, 1, h, w)
+        mean = mean.view(b, v, 1, h, w)
         uv = pixel_grid(h, w, st, images.device)                               # (h,w,2)
         pix = torch.cat([uv, torch.ones_like(uv[..., :1])], -1).reshape(-1, 3)  # (hw,3)
-        cost = images.new_zeros(b, v, D, h, w)
+        K = K.float()
+        T_rel = T_rel.float()
+        total = images.new_zeros(b, v, D, h, w, dtype=torch.float32)
+        count = images.new_zeros(b, v, D, h, w, dtype=torch.float32)
         for i in range(v):
+            rays = pix @ torch.linalg.inv(K[:, i]).transpose(1, 2)             # (B,hw,3)
+            Xi = rays[:, None] * self.planes[None, :, None, None]              # (B,D,hw,3)
+            a = grey[:, i].expand(b, D, h, w).reshape(b * D, 1, h, w)
+            ma, va = mean[:, i].expand(b, D, h, w).reshape(b * D, 1, h, w), var[:, i].expand(b, D, h, w).reshape(b * D, 1, h, w)
             for j in range(v):
                 if i == j:
                     continue
                 pair = sweep_mask[:, i] & sweep_mask[:, j]
                 if not pair.any():
                     continue
-                # points of view i on every plane, mapped into view j
-                rays = pix @ torch.linalg.inv(K[:, i]).transpose(1, 2)         # (B,hw,3)
                 T_ji = torch.linalg.inv(T_rel[:, j]) @ T_rel[:, i]             # i -> j
-                Xi = rays[:, None] * self.planes[None, :, None, None]          # (B,D,hw,3)
                 Xj = Xi @ T_ji[:, None, :3, :3].transpose(-1, -2) + T_ji[:, None, None, :3, 3]
                 pj = Xj @ K[:, j, None].transpose(-1, -2)
-                z = pj[..., 2:3]
-                uvj = pj[..., :2] / z.clamp(min=1e-6)
+                z = pj[..., 2]
+                uvj = pj[..., :2] / z[..., None].clamp(min=1e-6)
                 gx = (uvj[..., 0] + 0.5) / W * 2 - 1
                 gy = (uvj[..., 1] + 0.5) / H * 2 - 1
-                ok = (z[..., 0] > 1e-6) & (gx.abs() <= 1) & (gy.abs() <= 1)
-                grid = torch.stack([gx, gy], -1).view(b, D * h, w, 2)
-                fj = F.grid_sample(feat[:, j], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-                fj = fj.view(b, -1, D, h, w)
-                c = (fj * feat[:, i, :, None]).sum(1) * ok.view(b, D, h, w)    # (B,D,h,w)
-                cost[:, i] += c * pair.view(b, 1, 1, 1)
-        n_src = (sweep_mask.sum(1, keepdim=True) - 1).clamp(min=1).float()    # (B,1)
-        cost = cost / n_src.view(b, 1, 1, 1, 1)
+                ok = ((z > 1e-6) & (gx.abs() <= 1) & (gy.abs() <= 1)).float().view(b * D, 1, h, w)
+                grid = torch.stack([gx, gy], -1).view(b * D, h, w, 2)
+                src = grey[:, j].expand(b, D, h, w).reshape(b * D, 1, h, w)
+                wj = F.grid_sample(src, grid, mode="bilinear", padding_mode="border", align_corners=False)
+                mb = self.box(wj)
+                vb = (self.box(wj * wj) - mb * mb).clamp(min=0)
+                zncc = (self.box(a * wj) - ma * mb) / torch.sqrt(va * vb + 1e-6)
+                ok = (self.box(ok) > 0.999).float() * pair.float().repeat_interleave(D).view(b * D, 1, 1, 1)
+                total[:, i] += (zncc * ok).view(b, D, h, w)
+                count[:, i] += ok.view(b, D, h, w)
+        seen = count > 0
+        cost = torch.where(seen, total / count.clamp(min=1), torch.full_like(total, -1.0))
         prob = torch.softmax(cost * self.temperature, dim=2)
         logd = (prob * self.planes.log().view(1, 1, D, 1, 1)).sum(2, keepdim=True)
+        best, idx = cost.max(2, keepdim=True)
+        # the runner-up outside the winner's neighbourhood: a repeated texture gives two peaks
+        far = (torch.arange(D, device=images.device).view(1, 1, D, 1, 1) - idx).abs() > 2
+        second = torch.where(far, cost, torch.full_like(cost, -1.0)).max(2, keepdim=True).values
+        on = sweep_mask.view(b, v, 1, 1, 1)
+        reliable = (best > 0.6) & (best - second > 0.1) & (var > 1e-4) & on
         conf = prob.max(2, keepdim=True).values
-        on = sweep_mask.view(b, v, 1, 1, 1).float()
-        return cost * on, logd * on, conf * on
+        onf = on.float()
+        return torch.where(seen, cost, torch.zeros_like(cost)) * onf, logd * onf, conf * onf, reliable
 
 
 # --------------------------------------------------------------------------- transformer
@@ -409,10 +427,33 @@ class MAGP(nn.Module):
         self.register_buffer("rgb_mean", torch.tensor([0.45, 0.45, 0.45]).view(1, 1, 3, 1, 1), persistent=False)
         self.register_buffer("rgb_std", torch.tensor([0.25, 0.25, 0.25]).view(1, 1, 3, 1, 1), persistent=False)
 
-    def forward(self, images, K, k_mask, cam_to_world, pose_mask, depth):
+    @staticmethod
+    def triangulated_shift(logd, sweep_logd, reliable, has_depth, min_fraction=0.005):
+        """Log-scale shift (B,V,1,1) that puts views without given depth on the scale the plane
+        sweep triangulated: the median of (sweep - network) log depth over reliable matches of
+        all such views of a sample. The network gives the shape, the given poses the scale; the
+        median ignores the sweep's outliers. Zero where there is too little to go on."""
+        b, v, H, W = logd.shape
+        if not bool(reliable.any()):
+            return logd.new_zeros(b, v, 1, 1)
+        rel = F.interpolate(reliable.flatten(0, 1).float(), size=(H, W), mode="nearest").view(b, v, H, W) > 0.5
+        sw = F.interpolate(sweep_logd.flatten(0, 1), size=(H, W), mode="bilinear", align_corners=False).view(b, v, H, W)
+        rel = rel & ~has_depth[..., None, None]
+        diff = (sw - logd).detach()
+        out = logd.new_zeros(b, v, 1, 1)
+        for i in range(b):
+            m = rel[i]
+            if m.float().mean() >= min_fraction and m.sum() >= 16:
+                out[i] = diff[i][m].median()
+        return out * (~has_depth).float()[..., None, None]
+
+    def forward(self, images, K, k_mask, cam_to_world, pose_mask, depth, depth_prior=None, prior_dist=None):
         """images (B,V,3,H,W) in [0,1]; K (B,V,3,3) model-input pixels (ignored where not
         k_mask (B,V)); cam_to_world (B,V,4,4) metres (ignored where not pose_mask (B,V));
-        depth (B,V,H,W) metres, <= 0 or NaN invalid.
+        depth (B,V,H,W) metres, <= 0 or NaN invalid. depth_prior (B,V,H,W) metres: the given
+        depth completed by `magp_ros.fill.depth_prior` (<= 0 where a view has none), with
+        prior_dist (B,V,H,W) the pixel distance to the nearest measurement; without them a
+        coarser pyramid fill is used.
 
         Returns dict: depth (B,V,H,W) m, conf (B,V,H,W), K (B,V,3,3), cam_to_world (B,V,4,4)
         in the reference view's frame with metric translation, tokens (B,V,T,C), scale (B,),
@@ -457,7 +498,11 @@ class MAGP(nn.Module):
         tok = tok + ray_tok
 
         logd_in = torch.log(depth.clamp(min=1e-6) / sv)
-        logd_fill, level = fill_depth(logd_in.flatten(0, 1)[:, None], dmask.flatten(0, 1)[:, None])
+        if depth_prior is None:
+            logd_fill, level = fill_depth(logd_in.flatten(0, 1)[:, None], dmask.flatten(0, 1)[:, None])
+        else:
+            logd_fill = torch.log(depth_prior.clamp(min=1e-6) / sv).flatten(0, 1)[:, None]
+            level = (prior_dist / (W / 8)).clamp(max=1).flatten(0, 1)[:, None]
         has_depth = dmask.flatten(2).any(-1)                                    # (B,V)
         d_tok = self.depth_encoder(logd_fill, dmask.flatten(0, 1)[:, None], level).view(b, v, hp * wp, -1)
         tok = tok + torch.where(has_depth[..., None, None], d_tok, self.depth_placeholder.expand_as(d_tok))
@@ -465,11 +510,13 @@ class MAGP(nn.Module):
         kp = k_mask & pose_mask
         sweep_mask = kp & (kp.sum(1, keepdim=True) >= 2)                       # needs >= 2 posed views
         if sweep_mask.any():
-            cost, sweep_logd, sweep_conf = self.plane_sweep(images, K, T_rel, sweep_mask)
+            with torch.autocast(dev.type, enabled=False):     # geometry stays fp32 under bf16
+                cost, sweep_logd, sweep_conf, reliable = self.plane_sweep(images, K, T_rel, sweep_mask)
         else:  # nothing to triangulate: skip the sweep's O(V^2) warps (its output would be zeros)
             hs, ws = H // cfg.sweep_stride, W // cfg.sweep_stride
             cost = images.new_zeros(b, v, cfg.sweep_planes, hs, ws)
             sweep_logd = sweep_conf = images.new_zeros(b, v, 1, hs, ws)
+            reliable = torch.zeros_like(sweep_logd, dtype=torch.bool)
         cost_p = F.adaptive_avg_pool2d(cost.flatten(0, 1), (hp, wp)).flatten(2).transpose(1, 2)
         flag = sweep_mask.flatten()[:, None, None].float().expand(-1, hp * wp, 1)
         tok = tok + self.sweep_embed(torch.cat([cost_p, flag], -1)).view(b, v, hp * wp, -1)
@@ -499,6 +546,7 @@ class MAGP(nn.Module):
         taps_f = [t[:, :, 1:].flatten(0, 1) for t in taps]
         logd, conf_logit = self.dpt_head(taps_f, hp, wp, x.flatten(0, 1), prior, sw_conf)
         logd = logd.view(b, v, H, W)
+        logd = logd + self.triangulated_shift(logd, sweep_logd, reliable, has_depth)
         depth_out = torch.exp(logd) * sv
 
         T_pred = torch.eye(4, device=dev).repeat(b, v, 1, 1)

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from magp_ros.fill import depth_prior
 from magp_ros.model import MAGP, MAGPConfig
 
 DEFAULT_RESOLUTION = 192  # model input width; height follows the aspect ratio
@@ -151,10 +152,17 @@ class Reconstructor:
         Km = np.stack([scale_intrinsics(k, sx, sy) if k is not None else np.eye(3) for k in K_in])
         Tm = np.stack([t if t is not None else np.eye(4) for t in T_in])
         Dm = np.zeros((v, h, w), np.float32)
+        Pm = np.zeros((v, h, w), np.float32)
+        Qm = np.zeros((v, h, w), np.float32)
+        priors = [None] * v
         for i, d in enumerate(D_in):
             if d is not None:
                 # nearest keeps measured values unblended (no invented depths at edges)
                 Dm[i] = np.nan_to_num(cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST), nan=0.0)
+                # the prior is completed at the input resolution, from every measurement
+                priors[i], dist = depth_prior(d)
+                Pm[i] = cv2.resize(priors[i], (w, h), interpolation=cv2.INTER_AREA)
+                Qm[i] = cv2.resize(dist, (w, h), interpolation=cv2.INTER_AREA) * sx
         k_mask = np.array([k is not None for k in K_in])
         p_mask = np.array([t is not None for t in T_in])
 
@@ -167,12 +175,20 @@ class Reconstructor:
         Tm_rel = np.linalg.inv(T_ref) @ Tm
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16 and dev.type == "cpu"):
             out = self.model(tens(ims).permute(0, 1, 4, 2, 3) / 255.0, tens(Km), tens(k_mask, torch.bool),
-                             tens(Tm_rel), tens(p_mask, torch.bool), tens(Dm))
+                             tens(Tm_rel), tens(p_mask, torch.bool), tens(Dm), tens(Pm), tens(Qm))
 
         # ---- back to the input resolution
         logd = out["log_depth"].float()[0]                                     # (V,h,w) units of s
         s = float(out["scale"][0])
+        # where depth was given, the network's correction to the prior is upsampled and applied
+        # to the full-resolution prior, so the output keeps the detail of every measurement
+        for i, pr in enumerate(priors):
+            if pr is not None:
+                logd[i] = logd[i] - torch.log(torch.from_numpy(Pm[i]).clamp(min=1e-6) / s)
         logd_full = F.interpolate(logd[:, None], size=(h0, w0), mode="bilinear", align_corners=False)[:, 0]
+        for i, pr in enumerate(priors):
+            if pr is not None:
+                logd_full[i] = logd_full[i] + torch.log(torch.from_numpy(pr).clamp(min=1e-6) / s)
         depth_out = (torch.exp(logd_full) * s).cpu().numpy().astype(np.float32)
         conf = F.interpolate(out["conf"].float()[0][:, None], size=(h0, w0), mode="bilinear", align_corners=False)[:, 0]
         conf = conf.cpu().numpy().astype(np.float32)

@@ -49,6 +49,7 @@ class TrainConfig:
     log_every: int = 25
     ckpt_every: int = 200
     model: dict = field(default_factory=dict)
+    zero_init: list = field(default_factory=list)   # parameter-name prefixes zeroed after --init
 
 
 # --------------------------------------------------------------------------- data
@@ -72,12 +73,13 @@ def flexible_conditioning(sample, rng, cfg: TrainConfig):
 
 def make_batch(seed, cfg: TrainConfig):
     """One training batch (all samples share view count and size), as torch tensors."""
+    from magp_ros.fill import depth_prior
     from magp_ros.synth import sample_views
 
     rng = np.random.default_rng(seed)
     v = int(cfg.views[rng.integers(len(cfg.views))])
     w, h = cfg.sizes[rng.integers(len(cfg.sizes))]
-    cols = {k: [] for k in ("rgb", "depth", "K", "T", "km", "pm", "din")}
+    cols = {k: [] for k in ("rgb", "depth", "K", "T", "km", "pm", "din", "prior", "dist")}
     for b in range(cfg.batch):
         s = None
         while s is None:
@@ -96,6 +98,9 @@ def make_batch(seed, cfg: TrainConfig):
         cols["km"].append(km)
         cols["pm"].append(pm)
         cols["din"].append(din * alpha)
+        priors = [depth_prior(d) for d in din * alpha]                        # what inference sees
+        cols["prior"].append(np.stack([p if p is not None else np.zeros((h, w), np.float32) for p, _ in priors]))
+        cols["dist"].append(np.stack([q if q is not None else np.zeros((h, w), np.float32) for _, q in priors]))
     t = {k: torch.from_numpy(np.stack(x)) for k, x in cols.items()}
     return {
         "images": t["rgb"].permute(0, 1, 4, 2, 3).float() / 255.0,
@@ -105,6 +110,8 @@ def make_batch(seed, cfg: TrainConfig):
         "k_mask": t["km"].bool(),
         "pose_mask": t["pm"].bool(),
         "depth": t["din"].float(),
+        "depth_prior": t["prior"].float(),
+        "prior_dist": t["dist"].float(),
     }
 
 
@@ -153,7 +160,9 @@ def magp_loss(out, batch, cfg: TrainConfig):
     # camera: rotation, translation (relative: best scale; metric: in units of s), intrinsics
     T_gt = gt_relative(batch, out)
     R_gt, t_gt = T_gt[..., :3, :3], T_gt[..., :3, 3] / out["scale"].view(-1, 1, 1)
-    l_rot = (out["rot"] - R_gt).abs().flatten(1).mean(1)
+    # chordal distance, not entrywise L1: L1's gradient pulls every entry toward its median,
+    # which collapsed the head to the identity
+    l_rot = (out["rot"] - R_gt).pow(2).sum((-1, -2)).add(1e-8).sqrt().mean(1)
     tp = out["trans"]
     k = ((tp * t_gt).sum((1, 2)) / (tp * tp).sum((1, 2)).clamp(min=1e-6)).detach().clamp(0.01, 100)
     l_rel_t = (tp * k.view(-1, 1, 1) - t_gt).abs().flatten(1).mean(1)
@@ -181,7 +190,8 @@ def magp_loss(out, batch, cfg: TrainConfig):
 
 
 def forward(model, batch):
-    return model(batch["images"], batch["K"], batch["k_mask"], batch["cam_to_world"], batch["pose_mask"], batch["depth"])
+    return model(batch["images"], batch["K"], batch["k_mask"], batch["cam_to_world"], batch["pose_mask"], batch["depth"],
+                 batch.get("depth_prior"), batch.get("prior_dist"))
 
 
 # --------------------------------------------------------------------------- loop
@@ -220,8 +230,12 @@ def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, ex
         from magp_ros.weights import load_state
 
         model.load_state_dict(load_state(init)[0])
+        with torch.no_grad():   # e.g. a head whose input changed: start it from "no correction"
+            for name, prm in model.named_parameters():
+                if any(name.startswith(z) for z in cfg.zero_init):
+                    prm.zero_()
     if resume:
-        ck = torch.load(resume, map_location="cpu", weights_only=False)
+        ck = torch.load(resume, map_location="cpu", weights_only=True)  # our own checkpoint; no pickle code
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         step, wall = ck["step"], ck.get("wall", 0.0)
