@@ -206,7 +206,13 @@ class InputAssembler:
         return self._complete(sets)
 
     def flush(self):
-        """Release the held set, if any (end of a bag, or before a reset)."""
+        """End of a bag, or before a reset: the sets the synchroniser can still complete
+        from what it holds (it would otherwise wait for messages that never come), then the
+        held set. Images left unmatched count in ``sync.dropped``."""
+        out = self._complete(self.sync.flush())
+        return out + self._release_held()
+
+    def _release_held(self):
         if self._held is None:
             return []
         held, self._held = self._held, None
@@ -223,6 +229,13 @@ class InputAssembler:
     def held(self):
         """True while a complete set waits for its auxiliary inputs."""
         return self._held is not None
+
+    def queue_sizes(self):
+        """What is buffered now: ``sync`` (camera -> images waiting in the synchroniser),
+        ``held`` (0 or 1 complete set) and ``cached`` (camera info / depth / pose messages
+        kept for nearest-stamp lookup). All bounded by construction."""
+        return {'sync': self.sync.pending(), 'held': int(self._held is not None),
+                'cached': sum(len(c) for c in self._caches.values())}
 
     # -- internals ----------------------------------------------------------------------------
 
@@ -256,7 +269,7 @@ class InputAssembler:
     def _release(self, force):
         if self._held is None or (not force and self._waiting(self._held)):
             return []
-        return self.flush()
+        return self._release_held()
 
     def _assemble(self, s):
         slop = self.params.slop_ns

@@ -226,6 +226,26 @@ class ApproximateTimeSynchronizer:
                 self._process(out)
         return out
 
+    def flush(self):
+        """End of stream: return the sets still derivable from what is queued, then forget it.
+
+        Live, a candidate set waits for the next message to prove no better one can come; at
+        the end of a bag nothing more comes, so the best candidate is final. Messages left
+        over count as dropped; stamps are forgotten, as after `reset`.
+        """
+        out = []
+        while True:
+            if self._candidate is not None:
+                self._publish(out)
+            elif all(self._queues):
+                self._process(out)
+                if self._candidate is None and not all(self._queues):
+                    break
+            else:
+                break
+        self.reset()
+        return out
+
     def reset(self):
         """Forget all messages and stamps (after time jumped back).
 

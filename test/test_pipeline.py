@@ -99,8 +99,8 @@ def frames(scene, n, depth=('left', 'right'), info_for=('left', 'right'), period
 def test_sets_in_time_order_with_nearest_inputs(scene, params):
     asm = InputAssembler(params)
     sets = feed(asm, frames(scene, 5)) + asm.flush()
-    # The last set can only be proven best by a next frame: 4 out, the 5th pending.
-    assert [s.stamp_ns for s in sets] == [T0 + k * 100 * MS for k in range(4)]
+    # Live, the 5th set waits for a next frame to prove it best; flush (end of bag) emits it.
+    assert [s.stamp_ns for s in sets] == [T0 + k * 100 * MS for k in range(5)]
     for s in sets:
         assert [c.name for c in s.cameras] == ['left', 'right']
         left, right = s.cameras
@@ -162,7 +162,8 @@ def test_time_jump_back_resets_and_out_of_order_is_dropped(scene, params):
     sets = feed(asm, frames(scene, 3, start=back))
     assert asm.resets == 1
     assert [p.category for p in asm.problems] == ['stamp_back', 'time_jump']
-    assert [s.stamp_ns for s in sets] == [back, back + 100 * MS]
+    # the last set before the jump is not lost: the jump ends that stream, like a bag's end
+    assert [s.stamp_ns for s in sets] == [T0 + 200 * MS, back, back + 100 * MS]
 
 
 def test_pose_topic_overrides_extrinsics_and_bad_frame_falls_back(scene):

@@ -358,3 +358,48 @@ def test_nearest_cache_evicts_by_arrival_so_a_loop_keeps_new_messages():
     assert cache.latest() == (33 * MS, 'new33')
     cache.clear()
     assert len(cache) == 0 and cache.latest() is None
+
+
+def _fmt(s, keys):
+    return ' '.join(s[k][1] for k in keys)
+
+
+def test_flush_emits_the_last_sets_a_live_stream_would_wait_for():
+    # The last pair (a30, b31) is only proven best by a later message, which a bag never has.
+    sync, emitted, _ = run_timeline('''
+        a: 0 10 20 30
+        b: 1 11 21 31
+    ''', slop_ms=5)
+    assert [e.split(' @')[0] for e in emitted] == ['a0 b1', 'a10 b11', 'a20 b21']
+    tail = sync.flush()
+    assert [_fmt(s, ['a', 'b']) for s in tail] == ['a30 b31']
+    assert sync.pending() == {'a': 0, 'b': 0}
+    assert sync.flush() == []
+
+
+def test_flush_gives_what_more_messages_would_have_given():
+    # Whatever the live policy emits once later messages arrive, flush emits at the end.
+    rng = random.Random(5)
+    far = 100_000
+    for _ in range(40):
+        stamps = {k: sorted(rng.sample(range(0, 200, 3), rng.randint(1, 8))) for k in 'abc'}
+        table = '\n'.join(f'{k}: ' + ' '.join(map(str, v)) for k, v in stamps.items())
+        sync, emitted, arrival = run_timeline(table, slop_ms=20)
+        flushed = [_fmt(s, list('abc')) for s in sync.flush()]
+        # reference: the same stream followed by a far-future message on every key
+        ref = ApproximateTimeSynchronizer(list('abc'), 20 * MS, 10)
+        got = []
+        for key, st in arrival + [(k, far) for k in 'abc']:
+            got += [_fmt(s, list('abc')) for s in ref.add(key, round(st * MS), _token(key, st))]
+        got = [g for g in got if f'a{far}' not in g]
+        assert [e.split(' @')[0] for e in emitted] + flushed == got, table
+
+
+def test_flush_counts_unmatched_messages_as_dropped():
+    sync, _, _ = run_timeline('''
+        a: 0 10 20
+        b: 1
+    ''', slop_ms=5)
+    before = sync.dropped
+    sync.flush()
+    assert sync.dropped == before + 2 and sync.pending() == {'a': 0, 'b': 0}
