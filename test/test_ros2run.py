@@ -6,6 +6,7 @@ separate processes from a plain-shell environment (no activated venv).
 
 import importlib.metadata
 import os
+import pathlib
 import subprocess
 import sysconfig
 import xml.etree.ElementTree as ET
@@ -34,6 +35,15 @@ def test_package_is_in_the_ament_index():
     assert root.get('format') == '3'
     assert root.findtext('name') == PACKAGE
     assert root.find('export').findtext('build_type') == 'ament_python'
+
+
+def test_config_files_are_installed_to_share(installed_prefix_is_fresh):
+    # The README points users at share/magp_ros/config for the params file and the
+    # shared-memory DDS profile; a source checkout is not there on a robot.
+    from ament_index_python.packages import get_package_share_directory
+    share = pathlib.Path(get_package_share_directory(PACKAGE)) / 'config'
+    for name in ('magp.yaml', 'fastdds_shm.xml'):
+        assert (share / name).read_bytes() == (pathlib.Path(__file__).parents[1] / 'config' / name).read_bytes()
 
 
 def test_console_scripts_are_the_documented_ones():
