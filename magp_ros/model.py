@@ -220,6 +220,32 @@ class PlaneSweep(nn.Module):
         k = self.window
         return F.avg_pool2d(F.pad(x, (k // 2,) * 4, mode="replicate"), k, 1)
 
+    @staticmethod
+    def consistent(logd, K, T_rel, sweep_mask, pix, st, H, W, tol=0.1):
+        """(B,V,1,h,w) bool: the pixel's sweep depth, carried into another swept view, agrees
+        within tol with that view's own sweep depth there (a left-right check: wide-baseline
+        and repeated-texture mismatches rarely agree both ways)."""
+        b, v, _, h, w = logd.shape
+        depth = torch.exp(logd[:, :, 0])                                        # (B,V,h,w)
+        out = torch.zeros(b, v, h, w, dtype=torch.bool, device=logd.device)
+        for i in range(v):
+            X = (pix @ torch.linalg.inv(K[:, i]).transpose(1, 2)) * depth[:, i].reshape(b, -1, 1)  # (B,hw,3)
+            for j in range(v):
+                if i == j:
+                    continue
+                pair = (sweep_mask[:, i] & sweep_mask[:, j]).view(b, 1, 1)
+                T_ji = torch.linalg.inv(T_rel[:, j]) @ T_rel[:, i]
+                Xj = X @ T_ji[:, :3, :3].transpose(1, 2) + T_ji[:, None, :3, 3]
+                pj = Xj @ K[:, j].transpose(1, 2)
+                z = pj[..., 2]
+                uv = pj[..., :2] / z[..., None].clamp(min=1e-6)
+                grid = torch.stack([(uv[..., 0] + 0.5) / W * 2 - 1, (uv[..., 1] + 0.5) / H * 2 - 1], -1)
+                dj = F.grid_sample(depth[:, j, None], grid.view(b, h, w, 2), mode="nearest", align_corners=False)[:, 0]
+                ok = (z.view(b, h, w) > 0) & (grid.abs() <= 1).all(-1).view(b, h, w)
+                ok &= ((dj / z.view(b, h, w).clamp(min=1e-6)).log().abs() < math.log(1 + tol)) & pair
+                out[:, i] |= ok
+        return out[:, :, None]
+
     def forward(self, images, K, T_rel, sweep_mask):
         """images (B,V,3,H,W); K (B,V,3,3) model pixels; T_rel (B,V,4,4) camera->ref with t in
         units of s; sweep_mask (B,V) views taking part. Returns cost (B,V,D,h,w) (0 where not
@@ -278,6 +304,7 @@ class PlaneSweep(nn.Module):
         second = torch.where(far, cost, torch.full_like(cost, -1.0)).max(2, keepdim=True).values
         on = sweep_mask.view(b, v, 1, 1, 1)
         reliable = (best > 0.6) & (best - second > 0.1) & (var > 1e-4) & on
+        reliable &= self.consistent(logd, K, T_rel, sweep_mask, pix, st, H, W)
         conf = prob.max(2, keepdim=True).values
         onf = on.float()
         return torch.where(seen, cost, torch.zeros_like(cost)) * onf, logd * onf, conf * onf, reliable
