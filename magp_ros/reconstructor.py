@@ -17,6 +17,9 @@ from magp_ros.fill import depth_prior
 from magp_ros.model import MAGP, MAGPConfig
 
 DEFAULT_RESOLUTION = 192  # model input width; height follows the aspect ratio
+# Largest view accepted: the outputs are at the input resolution (~20 bytes a pixel kept, a few
+# times that while computing), so a bigger image is refused before anything is allocated.
+MAX_PIXELS = 1 << 25  # e.g. 8192 x 4096
 
 
 def _per_view(x, v, name):
@@ -24,7 +27,11 @@ def _per_view(x, v, name):
         return [None] * v
     if isinstance(x, np.ndarray) and x.ndim >= 1 and x.shape[0] == v and x.dtype != object:
         x = list(x)
-    x = list(x)
+    try:
+        x = list(x)
+    except TypeError:
+        raise ValueError(f"{name}: expected None or a list of {v} entries (one per view), got "
+                         f"{type(x).__name__}") from None
     if len(x) != v:
         raise ValueError(f"{name}: got {len(x)} entries for {v} views (give None or one entry per view)")
     return x
@@ -52,12 +59,37 @@ def backproject(depth, K, cam_to_world):
     return pc @ R.T + t
 
 
+def _float_array(x, i, name, dtype=np.float64):
+    try:
+        return np.asarray(x, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"view {i}: {name} is not a numeric array: {exc}") from None
+
+
+def check_image(im, i):
+    try:
+        im = np.asarray(im)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"view {i}: image is not an array: {exc}") from None
+    if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
+        raise ValueError(f"view {i}: image must be uint8 RGB (H,W,3), got {im.dtype} {im.shape}")
+    h, w = im.shape[:2]
+    if h < 1 or w < 1:
+        raise ValueError(f"view {i}: image is {w}x{h}, expected at least 1x1")
+    if h * w > MAX_PIXELS:
+        raise ValueError(f"view {i}: image is {w}x{h} = {h * w} pixels, more than the {MAX_PIXELS} "
+                         f"a view may have (outputs are at the input size); downscale it first")
+    return im
+
+
 def check_pose(T, i):
-    T = np.asarray(T, dtype=np.float64)
+    T = _float_array(T, i, "cam_to_world")
     if T.shape != (4, 4):
         raise ValueError(f"view {i}: cam_to_world must be 4x4, got shape {T.shape}")
     if not np.all(np.isfinite(T)):
         raise ValueError(f"view {i}: cam_to_world has non-finite values")
+    if np.abs(T[3] - (0, 0, 0, 1)).max() > 1e-9:
+        raise ValueError(f"view {i}: cam_to_world bottom row is {T[3].tolist()}, expected [0, 0, 0, 1]")
     R = T[:3, :3]
     if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0:
         raise ValueError(f"view {i}: cam_to_world rotation is not a proper rotation (R^T R != I or det < 0)")
@@ -65,12 +97,27 @@ def check_pose(T, i):
 
 
 def check_K(K, i):
-    K = np.asarray(K, dtype=np.float64)
+    K = _float_array(K, i, "K")
     if K.shape != (3, 3):
         raise ValueError(f"view {i}: K must be 3x3, got shape {K.shape}")
     if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or abs(np.linalg.det(K)) < 1e-12:
         raise ValueError(f"view {i}: K is singular or has fx/fy <= 0 or non-finite entries: {K.tolist()}")
+    if np.abs(K[2] - (0, 0, 1)).max() > 1e-9:
+        raise ValueError(f"view {i}: K third row is {K[2].tolist()}, expected [0, 0, 1] (pinhole)")
     return K
+
+
+def check_finite(out):
+    """Refuse a result with NaN/Inf (inputs beyond float32, or given poses and depths of wildly
+    different scale overflow the network) rather than return it."""
+    for key in ("depth", "confidence", "K", "cam_to_world", "points", "tokens"):
+        a = out[key]
+        bad = [i for i in range(a.shape[0]) if not np.isfinite(a[i]).all()]
+        if bad:
+            raise ValueError(f"view {bad[0]}: the {key} computed is not finite (views {bad}); the given "
+                             "K, cam_to_world or depth are out of range or of inconsistent scale "
+                             "(e.g. cameras kilometres apart around depths of millimetres)")
+    return out
 
 
 class Reconstructor:
@@ -112,15 +159,16 @@ class Reconstructor:
     def _check(self, images, K, cam_to_world, depth):
         if isinstance(images, np.ndarray) and images.ndim == 4:
             images = list(images)
-        images = list(images)
+        try:
+            images = list(images)
+        except TypeError:
+            raise ValueError(f"images: expected a list of uint8 RGB arrays, got {type(images).__name__}") from None
         if not images:
             raise ValueError("images: need at least one view")
         v = len(images)
         h0, w0 = None, None
+        images = [check_image(im, i) for i, im in enumerate(images)]
         for i, im in enumerate(images):
-            im = np.asarray(im)
-            if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
-                raise ValueError(f"view {i}: image must be uint8 RGB (H,W,3), got {im.dtype} {im.shape}")
             if h0 is None:
                 h0, w0 = im.shape[:2]
             elif im.shape[:2] != (h0, w0):
@@ -132,7 +180,8 @@ class Reconstructor:
             if d is None:
                 D.append(None)
                 continue
-            d = np.asarray(d, dtype=np.float32)
+            with np.errstate(over="ignore"):  # float64 beyond float32 -> inf -> invalid
+                d = _float_array(d, i, "depth", np.float32)
             if d.shape != (h0, w0):
                 raise ValueError(f"view {i}: depth shape {d.shape} does not match the image ({h0}, {w0})")
             d = np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32)
@@ -159,10 +208,11 @@ class Reconstructor:
             if d is not None:
                 # nearest keeps measured values unblended (no invented depths at edges)
                 Dm[i] = np.nan_to_num(cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST), nan=0.0)
-                # the prior is completed at the input resolution, from every measurement
-                priors[i], dist = depth_prior(d)
-                Pm[i] = cv2.resize(priors[i], (w, h), interpolation=cv2.INTER_AREA)
-                Qm[i] = cv2.resize(dist, (w, h), interpolation=cv2.INTER_AREA) * sx
+                # the network sees the prior completed at its own resolution, as in training;
+                # the output is built on the prior completed at the input resolution, from
+                # every measurement
+                Pm[i], Qm[i] = depth_prior(Dm[i])
+                priors[i], _ = depth_prior(d)
         k_mask = np.array([k is not None for k in K_in])
         p_mask = np.array([t is not None for t in T_in])
 
@@ -205,7 +255,7 @@ class Reconstructor:
 
         points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)])
         tokens = self._geometry_tokens(out["tokens"].float()[0].cpu().numpy(), depth_out, K_out, T_out)
-        return {
+        return check_finite({
             "depth": depth_out,
             "confidence": conf,
             "K": K_out,
@@ -215,7 +265,7 @@ class Reconstructor:
             "scale": s,
             "scale_mode": int(out["scale_mode"][0]),
             "given": {"K": k_mask, "pose": p_mask, "depth": np.array([d is not None for d in D_in])},
-        }
+        })
 
     def _geometry_tokens(self, feats, depth, K, T):
         """Geometry tokens (V, T, C+4): the network's final tokens followed by each token's
