@@ -52,3 +52,17 @@ def test_measured_values_pass_through_and_nothing_measured_gives_none():
     one_line = np.full((10, 10), np.nan, np.float32)
     one_line[5] = 2.0                              # collinear samples: no triangles, NN fill
     assert np.all(depth_prior(one_line)[0] == 2.0)
+
+
+def test_a_hole_on_the_far_side_of_an_edge_takes_the_background():
+    # a box at 1 m in front of a wall at 3 m; the sensor loses 2 px on the wall beside it
+    d = np.full((40, 60), 3.0, np.float32)
+    d[10:30, 10:30] = 1.0
+    gt = d.copy()
+    d[10:30, 30:32] = np.nan
+    prior, _ = depth_prior(d)
+    assert np.all(prior[10:30, 30:32] == 3.0)
+    # nearest neighbour would have put half of that band on the box
+    from magp_ros.eval import nn_fill
+    assert np.any(nn_fill(d)[10:30, 30:32] == 1.0)
+    assert np.array_equal(prior[np.isfinite(d)], gt[np.isfinite(d)])
