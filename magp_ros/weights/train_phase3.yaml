@@ -3,7 +3,7 @@
 # plane sweep warps images (box ZNCC), and views without depth take the triangulated scale.
 # The DPT head's last layer restarts from "no correction" because its prior changed.
 seed: 3
-steps: 2100
+steps: 2100   # the first 400 steps ran with 2600 (see the Makefile)
 batch: 8
 lr: 0.0004
 warmup: 100
