@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .classes import build, coerce_header, msg_class, resolve_target
+from .classes import build, coerce_header, msg_class, resolve_target, uint_field
 from .errors import MessageFormatError
 
 _DEFAULT_D = {'plumb_bob': 5, 'rational_polynomial': 8, 'equidistant': 4}
@@ -28,14 +28,15 @@ def _reduced(msg):
     """K, P adjusted for binning and ROI, and the reduced image (width, height)."""
     K = _matrix(msg.k, 9, 3, 'k')
     P = _matrix(msg.p, 12, 3, 'p')
-    full_w, full_h = int(msg.width), int(msg.height)
+    full_w, full_h = uint_field(msg.width, 'CameraInfo.width'), uint_field(msg.height, 'CameraInfo.height')
     if full_w <= 0 or full_h <= 0:
         raise MessageFormatError(
             f'CameraInfo.width x height is {full_w} x {full_h}, expected > 0 (uncalibrated?)')
-    bx = int(msg.binning_x) or 1
-    by = int(msg.binning_y) or 1
+    bx = uint_field(msg.binning_x, 'CameraInfo.binning_x') or 1
+    by = uint_field(msg.binning_y, 'CameraInfo.binning_y') or 1
     roi = msg.roi
-    x0, y0, rw, rh = int(roi.x_offset), int(roi.y_offset), int(roi.width), int(roi.height)
+    x0, y0, rw, rh = (uint_field(getattr(roi, n), f'CameraInfo.roi.{n}')
+                      for n in ('x_offset', 'y_offset', 'width', 'height'))
     if x0 == 0 and y0 == 0 and rw == 0 and rh == 0:
         rw, rh = full_w, full_h
     if rw <= 0 or rh <= 0 or x0 + rw > full_w or y0 + rh > full_h:

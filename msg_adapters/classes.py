@@ -27,6 +27,7 @@ import array
 import dataclasses
 import functools
 import importlib
+import operator
 import sys
 
 import numpy as np
@@ -224,22 +225,39 @@ def coerce_header(header, cls):
     return make_header(stamp_to_ns(header.stamp), header.frame_id, Header)
 
 
+# ---- integer fields --------------------------------------------------------------
+
+def uint_field(value, what: str, bits: int = 32) -> int:
+    """An unsigned message field as a Python int, checked against its ROS type's range.
+
+    rclpy does not range-check fields by default and rosbags never does, so a hand-made
+    message can carry -1 or 2**70 where the wire format allows only uint32; such sizes
+    would reach numpy as negative or overflowing dimensions."""
+    try:
+        v = operator.index(value)
+    except TypeError:
+        raise MessageFormatError(f'{what} is {value!r}, expected an integer') from None
+    if not 0 <= v < 1 << bits:
+        raise MessageFormatError(f'{what} is {v}, expected 0 .. 2**{bits} - 1 (uint{bits})')
+    return v
+
+
 # ---- uint8[] fields ---------------------------------------------------------------
 
 def as_uint8(data, what: str = 'data') -> np.ndarray:
     """1-D uint8 view of a message's uint8[] field: array.array (rclpy), ndarray
     (rosbags), bytes/bytearray/memoryview; lists are copied."""
-    if isinstance(data, np.ndarray):
-        if not data.flags.c_contiguous:
-            data = np.ascontiguousarray(data)  # a hand-made strided view; never from a reader
-        if data.dtype != np.uint8 or data.ndim != 1:
-            data = data.reshape(-1).view(np.uint8)
-        return data
-    if isinstance(data, (bytes, bytearray, memoryview, array.array)):
-        return np.frombuffer(data, dtype=np.uint8)
     try:
+        if isinstance(data, np.ndarray):
+            if not data.flags.c_contiguous:
+                data = np.ascontiguousarray(data)  # a hand-made strided view; never from a reader
+            if data.dtype != np.uint8 or data.ndim != 1:
+                data = data.reshape(-1).view(np.uint8)
+            return data
+        if isinstance(data, (bytes, bytearray, memoryview, array.array)):
+            return np.frombuffer(data, dtype=np.uint8)
         return np.asarray(data, dtype=np.uint8).reshape(-1)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:  # e.g. [300], an object array
         raise MessageFormatError(f'{what} is not a uint8 sequence: {e}') from None
 
 

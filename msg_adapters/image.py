@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from .classes import as_uint8, build, coerce_header, resolve_target, to_uint8_field
+from .classes import as_uint8, build, coerce_header, resolve_target, to_uint8_field, uint_field
 from .errors import MessageFormatError
 
 # name -> (dtype, channels, channel order for colour images or None)
@@ -35,10 +35,12 @@ _NATIVE_BIG = sys.byteorder == 'big'
 
 def encoding_info(encoding: str) -> tuple[np.dtype, int, str | None]:
     """(native dtype, channels, channel order or None) for a supported encoding."""
+    if not isinstance(encoding, str):
+        raise MessageFormatError(f'Image.encoding is {encoding!r}, expected a string')
     if encoding in _NAMED:
         dt, ch, order = _NAMED[encoding]
         return np.dtype(dt), ch, order
-    m = _GENERIC.match(encoding)
+    m = _GENERIC.fullmatch(encoding)  # match() would take "8UC1\n" ($ matches before a final newline)
     if m:
         return np.dtype(_GENERIC_DTYPE[m.group(1)]), int(m.group(2)), None
     raise MessageFormatError(
@@ -52,7 +54,8 @@ def image_to_numpy(msg) -> np.ndarray:
     ``msg.data`` when the data is in native byte order, else a converted copy.
     """
     dtype, ch, _ = encoding_info(msg.encoding)
-    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    h, w = uint_field(msg.height, 'Image.height'), uint_field(msg.width, 'Image.width')
+    step = uint_field(msg.step, 'Image.step')
     pixel = dtype.itemsize * ch
     if step < w * pixel:
         raise MessageFormatError(

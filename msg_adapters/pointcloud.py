@@ -15,7 +15,7 @@ import numpy as np
 
 from .camera_info import camera_info_to_projection
 from .classes import (as_uint8, build, coerce_header, make_header, msg_class, resolve_target,
-                      stamp_to_ns, uint8_buffer)
+                      stamp_to_ns, uint8_buffer, uint_field)
 from .errors import MessageFormatError
 from .image import image_to_numpy, image_to_rgb
 
@@ -31,7 +31,10 @@ def fields_dtype(fields, point_step: int, is_bigendian: bool) -> np.dtype:
     order = '>' if is_bigendian else '<'
     names, formats, offsets = [], [], []
     for f in fields:
-        name, dt, off, count = str(f.name), int(f.datatype), int(f.offset), int(f.count)
+        name = str(f.name)
+        dt = uint_field(f.datatype, f'PointCloud2.fields[{name!r}].datatype', 8)
+        off = uint_field(f.offset, f'PointCloud2.fields[{name!r}].offset')
+        count = uint_field(f.count, f'PointCloud2.fields[{name!r}].count')
         if dt not in DATATYPES:
             raise MessageFormatError(
                 f'PointCloud2.fields[{name!r}].datatype is {dt}, expected 1..8 (INT8..FLOAT64)')
@@ -48,8 +51,11 @@ def fields_dtype(fields, point_step: int, is_bigendian: bool) -> np.dtype:
         names.append(name)
         formats.append(base if count == 1 else (base, (count,)))
         offsets.append(off)
-    return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
-                     'itemsize': point_step})
+    try:
+        return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
+                         'itemsize': point_step})
+    except ValueError as e:  # numpy items are limited to 2**31 - 1 bytes
+        raise MessageFormatError(f'PointCloud2.point_step is {point_step}: {e}') from None
 
 
 def pointcloud2_to_numpy(msg) -> np.ndarray:
@@ -57,8 +63,9 @@ def pointcloud2_to_numpy(msg) -> np.ndarray:
     height == 1, else (height, width). count > 1 fields are sub-arrays, padding between
     fields and at row ends is skipped. A view of ``msg.data`` for native byte order;
     big-endian clouds are converted to native."""
-    h, w = int(msg.height), int(msg.width)
-    ps, rs = int(msg.point_step), int(msg.row_step)
+    h, w = uint_field(msg.height, 'PointCloud2.height'), uint_field(msg.width, 'PointCloud2.width')
+    ps = uint_field(msg.point_step, 'PointCloud2.point_step')
+    rs = uint_field(msg.row_step, 'PointCloud2.row_step')
     if w > 0 and ps <= 0:
         raise MessageFormatError(f'PointCloud2.point_step is {ps}, expected > 0')
     if rs < w * ps:
@@ -279,7 +286,7 @@ def depth_to_pointcloud2(depth_msg, camera_info_msg, rgb_msg=None, cls=None):
 
     bgr0 = None
     if rgb_msg is not None:
-        if (int(rgb_msg.width), int(rgb_msg.height)) != (w, h):
+        if (uint_field(rgb_msg.width, 'Image.width'), uint_field(rgb_msg.height, 'Image.height')) != (w, h):
             raise MessageFormatError(
                 f'rgb Image is {rgb_msg.width} x {rgb_msg.height}, expected the depth size {w} x {h}')
         if rgb_msg.encoding in _TO_BGRA:  # read at depth_image_proc's channel offsets

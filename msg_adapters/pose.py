@@ -105,12 +105,15 @@ def pose_to_matrix(msg) -> np.ndarray:
             raise TypeError(f'{type(msg).__name__} is not a pose or transform message')
     qv = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
     tv = np.array([t.x, t.y, t.z], dtype=np.float64)
-    n = np.linalg.norm(qv)
-    if not (np.all(np.isfinite(qv)) and n > 1e-12):
+    # Scaled first: the norm of (1e200, 1e200, 0, 0) overflows to inf and would give identity.
+    m = np.abs(qv).max()
+    ok = bool(np.all(np.isfinite(qv)) and m > 0)
+    u = qv / m if ok else qv
+    if not (ok and m * np.linalg.norm(u) > 1e-12):
         raise MessageFormatError(f'{what} is {qv.tolist()}, expected a finite non-zero quaternion')
     if not np.all(np.isfinite(tv)):
         raise MessageFormatError(f'translation is {tv.tolist()}, expected finite values')
     T = np.eye(4)
-    T[:3, :3] = quaternion_to_rotation(qv / n)
+    T[:3, :3] = quaternion_to_rotation(u / np.linalg.norm(u))
     T[:3, 3] = tv
     return T

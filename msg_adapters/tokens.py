@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .classes import as_uint8, build, coerce_header, msg_class, resolve_target, to_uint8_field
+from .classes import as_uint8, build, coerce_header, msg_class, resolve_target, to_uint8_field, uint_field
 from .errors import MessageFormatError
 from .pointcloud import FLOAT32
 
@@ -49,18 +49,20 @@ def tokens_from_msg(msg) -> np.ndarray:
     f = fields[0]
     if str(f.name) != TOKEN_FIELD:
         raise MessageFormatError(f'tokens PointCloud2.fields[0].name is {f.name!r}, expected {TOKEN_FIELD!r}')
-    if int(f.datatype) != FLOAT32:
+    if uint_field(f.datatype, 'tokens PointCloud2.fields[0].datatype', 8) != FLOAT32:
         raise MessageFormatError(
             f'tokens PointCloud2.fields[0].datatype is {f.datatype}, expected FLOAT32 ({FLOAT32})')
-    if int(f.offset) != 0:
+    if uint_field(f.offset, 'tokens PointCloud2.fields[0].offset') != 0:
         raise MessageFormatError(f'tokens PointCloud2.fields[0].offset is {f.offset}, expected 0')
-    C, V, T = int(f.count), int(msg.height), int(msg.width)
+    C = uint_field(f.count, 'tokens PointCloud2.fields[0].count')
+    V = uint_field(msg.height, 'tokens PointCloud2.height')
+    T = uint_field(msg.width, 'tokens PointCloud2.width')
     if C < 1:
         raise MessageFormatError(f'tokens PointCloud2.fields[0].count is {C}, expected >= 1 (channels)')
-    if int(msg.point_step) != 4 * C:
+    if uint_field(msg.point_step, 'tokens PointCloud2.point_step') != 4 * C:
         raise MessageFormatError(
             f'tokens PointCloud2.point_step is {msg.point_step}, expected 4 * count = {4 * C}')
-    if int(msg.row_step) != 4 * C * T:
+    if uint_field(msg.row_step, 'tokens PointCloud2.row_step') != 4 * C * T:
         raise MessageFormatError(
             f'tokens PointCloud2.row_step is {msg.row_step}, expected point_step * width = {4 * C * T}')
     data = as_uint8(msg.data, 'tokens PointCloud2.data')
