@@ -101,9 +101,10 @@ def test_geometry_is_metric_with_depth_given(rig, scene):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    'known model defect, not a node bug: with the shipped 4k-step weights the wrist depth is '
-    'off by a median 138 % when only the head sends depth (MODEL_CARD.md, known problems 2); '
-    'strict, so it fails loudly once better weights make it pass'))
+    'known model defect, not a node bug: with the shipped weights the wrist depth is off by a '
+    'median 15.3 % (bound 15 %; 138 % with the previous weights) when only the head sends depth: '
+    'its scale comes from plane-sweep matches across the head+wrist baseline (MODEL_CARD.md, '
+    'known problems 2); strict, so it fails loudly once better weights make it pass'))
 def test_depth_withheld_for_one_camera_is_still_metric(rig, scene):
     rig.stream(1.5, replace={('wrist', 'depth'): None})  # depth stream stops: not waited for
     stamps = rig.stream_until_outputs(2, replace={('wrist', 'depth'): None})
