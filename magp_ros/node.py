@@ -38,6 +38,7 @@ OUTPUT_TYPES = {'sensor_msgs/msg/PointCloud2': PointCloud2, 'sensor_msgs/msg/Ima
                 'sensor_msgs/msg/CameraInfo': CameraInfo,
                 'geometry_msgs/msg/PoseArray': PoseArray}
 WARN_PERIOD_S = 5.0   # one warning per topic and problem per this many seconds
+FORWARD_JUMP_NS = 1_000_000_000  # an image this much newer than the last one: a gap
 STAGES = ('sync', 'queue', 'decode', 'model', 'backproject', 'serialise', 'publish')
 
 
@@ -77,9 +78,20 @@ class MagpNode(Node):
         self._tick = time.monotonic()
         self._warned = {}              # (topic, category) -> (last monotonic, suppressed count)
         self._recv = deque(maxlen=64)  # ((camera, stamp_ns), monotonic receive time) of images
+        # Totals since start. Every set the synchroniser completes ends up in exactly one of
+        # published / dropped / skipped, or is in flight (waiting in the slot or running):
+        # the diagnostics give all of them, so a soak can account for every set.
         self.sets_dropped = 0          # replaced in the worker's slot before being processed
-        self.sets_skipped = 0          # refused by the pipeline (bad input)
+        self.sets_skipped = 0          # refused by the pipeline (bad input) or failed
         self.sets_published = 0
+        self._busy = False             # the worker is processing a set
+        self._received = {}            # topic -> messages received (total)
+        self._bad_stamps = 0           # messages dropped before the assembler (bad stamp)
+        self._last_image = {}          # camera -> last image stamp (ns), for forward jumps
+        self._image_size = {}          # camera -> 'WxH' of its last image
+        self.time_jumps_forward = 0
+        self._problem_counts = {}      # (resolved topic or camera, category) -> total
+        self._last_problem = ''
         self._missing = {cam: [] for cam in p.cameras}
 
         out_qos = QoSProfile(
@@ -119,14 +131,31 @@ class MagpNode(Node):
             now = time.monotonic()
             with self._lock:
                 self._stats.received[topic] = self._stats.received.get(topic, 0) + 1
+                self._received[topic] = self._received.get(topic, 0) + 1
             try:
                 stamp = msg_adapters.stamp_to_ns(msg.header.stamp)
             except (msg_adapters.MessageFormatError, ValueError) as exc:
+                self._bad_stamps += 1
                 self._report(Problem(cam, kind, topic, 'stamp', f'{exc}; message dropped'))
                 return
             if kind == 'image':
                 self._recv.append(((cam, stamp), now))
-            for s in self.assembler.add(cam, kind, stamp, msg):
+                self._image_size[cam] = f'{msg.width}x{msg.height}'
+                last = self._last_image.get(cam)
+                self._last_image[cam] = stamp
+                if last is not None and stamp - last > FORWARD_JUMP_NS:
+                    # Not an error (a camera resuming, a bag skipping ahead), but worth knowing.
+                    self.time_jumps_forward += 1
+                    self._report(Problem(cam, kind, topic, 'time_jump_forward',
+                                         f'stamps jumped forward by {(stamp - last) / 1e9:.3f} s '
+                                         '(gap in the stream or clock jump)'))
+            try:
+                sets = self.assembler.add(cam, kind, stamp, msg)
+            except Exception as exc:  # noqa: BLE001 - an exception here would end spin()
+                self._report(Problem(cam, kind, topic, f'internal:{type(exc).__name__}',
+                                     f'{type(exc).__name__}: {exc}; message dropped'))
+                return
+            for s in sets:
                 self._submit(s, now)
         return callback
 
@@ -156,29 +185,37 @@ class MagpNode(Node):
                     return
                 input_set, queued, sync_s = self._pending
                 self._pending = None
+                self._busy = True
             start = time.monotonic()
             next_start = start + period
+            published = False
             try:
-                self._run(input_set, sync_s, start - queued)
+                published = self._run(input_set, sync_s, start - queued)
             except Exception as exc:  # noqa: BLE001 - the node must outlive any one set
                 if self._stopping or not rclpy.ok(context=self.context):
                     return
-                with self._lock:
-                    self.sets_skipped += 1
                 self._report(Problem(
                     input_set.cameras[0].name, 'model', '', f'internal:{type(exc).__name__}',
                     f'processing the set at {input_set.stamp_ns / 1e9:.6f} s failed: '
                     f'{type(exc).__name__}: {exc}'))
+            finally:
+                # Counted together with leaving the worker, so a diagnostics snapshot never
+                # sees a set twice (in flight and done) or not at all.
+                with self._cond:
+                    self._busy = False
+                    if published:
+                        self.sets_published += 1
+                    else:
+                        self.sets_skipped += 1
 
     def _run(self, input_set, sync_s, queue_s):
+        """Process and publish one set; True if published, False if skipped."""
         try:
             result = self.pipeline.process(input_set)
         except SkippedSet as exc:
-            with self._lock:
-                self.sets_skipped += 1
             for problem in exc.problems:
                 self._report(problem)
-            return
+            return False
         for problem in result.problems:
             self._report(problem)
         t0 = time.perf_counter()
@@ -187,7 +224,6 @@ class MagpNode(Node):
         publish_s = time.perf_counter() - t0
         latency_ms = (self.get_clock().now().nanoseconds - result.stamp_ns) / 1e6
         with self._lock:
-            self.sets_published += 1
             st = self._stats
             st.published += 1
             st.latency_ms.append(latency_ms)
@@ -197,6 +233,7 @@ class MagpNode(Node):
                 st.stage(name, seconds)
             st.stage('publish', publish_s)
             self._missing = result.missing
+        return True
 
     def stop(self):
         """Stop the worker (waits for the set in progress)."""
@@ -210,13 +247,16 @@ class MagpNode(Node):
     def _report(self, problem):
         key = (problem.topic or problem.camera, problem.category)
         now = time.monotonic()
+        where = self.resolve_topic_name(problem.topic) if problem.topic else problem.camera
         with self._lock:
+            count_key = (where, problem.category)
+            self._problem_counts[count_key] = self._problem_counts.get(count_key, 0) + 1
+            self._last_problem = f'{where}: {problem.text}'
             last, suppressed = self._warned.get(key, (None, 0))
             if last is not None and now - last < WARN_PERIOD_S:
                 self._warned[key] = (last, suppressed + 1)
                 return
             self._warned[key] = (now, 0)
-        where = self.resolve_topic_name(problem.topic) if problem.topic else problem.camera
         more = f' ({suppressed} similar in the last {WARN_PERIOD_S:.0f} s)' if suppressed else ''
         # Throttled here per topic and problem; rclpy's throttle is per call site only.
         self.get_logger().warning(f'{where}: {problem.text}{more}')
@@ -228,34 +268,72 @@ class MagpNode(Node):
             dt = max(now - self._tick, 1e-3)
             self._tick = now
             missing = dict(self._missing)
-            counters = (self.sets_published, self.sets_dropped, self.sets_skipped)
+            received = dict(self._received)
+            problem_counts = dict(self._problem_counts)
+            last_problem = self._last_problem
+        with self._cond:
+            published, dropped, skipped = (self.sets_published, self.sets_dropped,
+                                           self.sets_skipped)
+            in_flight = int(self._pending is not None) + int(self._busy)
+            waiting = int(self._pending is not None)
+        queues = self.assembler.queue_sizes()
         kv = []
 
         def add(key, value):
             kv.append(KeyValue(key=key, value=str(value)))
 
+        def name(topic):
+            return self.resolve_topic_name(topic)
+
+        silent = [t for t in self._input_topics if not st.received.get(t)]
         level, message = DiagnosticStatus.OK, 'publishing'
         any_input = any(st.received.values())
         if st.published == 0:
-            level, message = DiagnosticStatus.WARN, (
-                'no output: waiting for a synchronised set' if any_input else 'no input')
+            no_images = [name(self.params.topic(c, 'image')) for c in self.params.cameras
+                         if self.params.topic(c, 'image') in silent]
+            level = DiagnosticStatus.WARN
+            if not any_input:
+                message = 'no input'
+            elif no_images:
+                message = f'no output: no images on {", ".join(no_images)}'
+            else:
+                message = 'no output: waiting for a synchronised set'
         elif any(missing.get(c) for c in missing):
             message = 'publishing; some inputs missing (placeholders used)'
         for topic in self._input_topics:
-            add(f'input rate {self.resolve_topic_name(topic)} (Hz)',
-                f'{st.received.get(topic, 0) / dt:.2f}')
+            add(f'input rate {name(topic)} (Hz)', f'{st.received.get(topic, 0) / dt:.2f}')
         add('output rate (Hz)', f'{st.published / dt:.2f}')
         add('latency p50 (ms)', f'{_percentile(st.latency_ms, 50):.1f}')
         add('latency p95 (ms)', f'{_percentile(st.latency_ms, 95):.1f}')
-        add('sets published', counters[0])
-        add('sets dropped (model busy)', counters[1])
-        add('sets skipped (bad input)', counters[2])
+        add('silent inputs', ', '.join(name(t) for t in silent) or 'none')
+        # Totals since start: images received -> sets synchronised (or images unmatched /
+        # still queued) -> published, dropped, skipped or in flight.
+        for topic in self._input_topics:
+            add(f'received {name(topic)}', received.get(topic, 0))
+        add('messages with bad stamps', self._bad_stamps)
+        add('sets synchronised', self.assembler.sets)
+        add('sets published', published)
+        add('sets dropped (model busy)', dropped)
+        add('sets skipped (bad input)', skipped)
+        add('sets in flight', in_flight)
         add('images unmatched (sync)', self.assembler.sync.dropped)
-        add('time jumps (resets)', self.assembler.resets)
         for cam in self.params.cameras:
+            add(f'images unmatched {cam}', self.assembler.sync.dropped_per_key[cam])
+        add('time jumps (resets)', self.assembler.resets)
+        add('time jumps forward', self.time_jumps_forward)
+        for cam in self.params.cameras:
+            add(f'queue sync {cam}', queues['sync'][cam])
+        add('queue held set', queues['held'])
+        add('queue worker', waiting)
+        add('queue cached inputs', queues['cached'])
+        for (where, category), n in sorted(problem_counts.items()):
+            add(f'problems {where} ({category})', n)
+        add('last problem', last_problem or 'none')
+        for cam in self.params.cameras:
+            add(f'image size {cam}', self._image_size.get(cam, 'none'))
             add(f'missing {cam}', ', '.join(missing.get(cam) or []) or 'none')
-        for name in STAGES:
-            add(f'stage {name} p50 (ms)', f'{_percentile(st.stages_ms[name], 50):.2f}')
+        for stage in STAGES:
+            add(f'stage {stage} p50 (ms)', f'{_percentile(st.stages_ms[stage], 50):.2f}')
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [DiagnosticStatus(level=level, name=f'{self.get_name()}: pipeline',

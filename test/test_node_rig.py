@@ -1,6 +1,17 @@
 """Test-side helpers for the magp_node tests: start the node as its own process (resolved as
 `ros2 run` does) and drive it from this process over DDS with synthetic cameras of known
-metric geometry. Not a test module itself."""
+metric geometry. Not a test module itself.
+
+Run as a script it is a camera publisher process (the same `Rig` messages, no recording), for
+tests that restart the publisher and for ``bench/soak.py``::
+
+    python test/test_node_rig.py --cameras head,wrist --seed 7 --size 160x120 --rate 10 \
+        --seconds 60
+
+It waits until the node subscribes to every input, prints ``{"first_stamp": ns}``, streams
+wall-clock stamped frames, and at the end (or on SIGTERM / SIGINT) prints
+``{"frames_sent": n, ...}``; one line of JSON each.
+"""
 
 import os
 import signal
@@ -61,7 +72,7 @@ class NodeProcess:
 class Rig:
     """Publishes the cameras' inputs and records every output of the node."""
 
-    def __init__(self, cameras, scene, ns=''):
+    def __init__(self, cameras, scene, ns='', record=True):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray
         from sensor_msgs.msg import CameraInfo, Image, PointCloud2
@@ -91,10 +102,12 @@ class Rig:
             outputs[f'{ns}/{cam}/magp/depth'] = Image
             outputs[f'{ns}/{cam}/magp/camera_info'] = CameraInfo
         self.output_topics = list(outputs)
-        self.subs = [self.node.create_subscription(t, topic, self._recorder(topic), qos)
-                     for topic, t in outputs.items()]
-        self.subs.append(self.node.create_subscription(
-            DiagnosticArray, '/diagnostics', self._on_diag, 10))
+        self.subs = []
+        if record:  # record=False: a publisher only (no copies of the outputs kept)
+            self.subs = [self.node.create_subscription(t, topic, self._recorder(topic), qos)
+                         for topic, t in outputs.items()]
+            self.subs.append(self.node.create_subscription(
+                DiagnosticArray, '/diagnostics', self._on_diag, 10))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -179,16 +192,16 @@ class Rig:
                 self.pubs[cam, kind].publish(msg)
         return stamps
 
-    def stream(self, seconds, rate=10.0, until=None, **kw):
-        """Publish frames stamped with the wall clock for ``seconds``, or with ``until``
-        (called with the stamps so far) until it returns True, for at most ``seconds``.
-        Returns the stamps (first camera's)."""
+    def stream(self, seconds, rate=10.0, until=None, offset_ns=0, **kw):
+        """Publish frames stamped with the wall clock (+ ``offset_ns``) for ``seconds``, or
+        with ``until`` (called with the stamps so far) until it returns True, for at most
+        ``seconds``. Returns the stamps (first camera's)."""
         stamps = []
         period = 1.0 / rate
         t_end = time.monotonic() + seconds
         nxt = time.monotonic()
         while time.monotonic() < t_end:
-            st = time.time_ns()
+            st = time.time_ns() + offset_ns
             self.publish(st, **kw)
             stamps.append(st)
             if until is not None and until(stamps):
@@ -239,10 +252,21 @@ class Rig:
         assert min(self.counts(stamps).values()) >= count, self.counts(stamps)
         return stamps
 
+    def wait_subscribed(self, timeout=120):
+        """Until something subscribes to every input topic; False on timeout."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(p.get_subscription_count() > 0 for p in self.pubs.values()):
+                time.sleep(0.5)  # let discovery settle both ways
+                return True
+            time.sleep(0.05)
+        return False
+
     def close(self):
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=5.0)
 
 
 def surface_error(points, scene):
@@ -265,3 +289,55 @@ def surface_error(points, scene):
 def cloud_xyz(msg):
     a = ma.pointcloud2_to_numpy(msg)
     return np.stack([a['x'], a['y'], a['z']], -1).astype(np.float64)
+
+
+def main(argv=None):
+    """A camera publisher process (see the module docstring)."""
+    import argparse
+    import json
+    from magp_ros.synth import sample_views
+    ap = argparse.ArgumentParser(description='synthetic cameras for magp_node')
+    ap.add_argument('--cameras', default='head,wrist')
+    ap.add_argument('--seed', type=int, default=7)
+    ap.add_argument('--kind', default='tabletop')
+    ap.add_argument('--size', default='160x120', help='WxH')
+    ap.add_argument('--rate', type=float, default=10.0, help='frames per second')
+    ap.add_argument('--seconds', type=float, default=60.0)
+    ap.add_argument('--ns', default='', help="the node's namespace")
+    args = ap.parse_args(argv)
+    cameras = args.cameras.split(',')
+    w, h = (int(v) for v in args.size.lower().split('x'))
+    scene = sample_views(seed=args.seed, n_views=len(cameras), width=w, height=h,
+                         kind=args.kind)
+    rig = Rig(cameras, scene, ns=args.ns, record=False)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        if not rig.wait_subscribed():
+            print(json.dumps({'error': 'no subscriber on the inputs'}), flush=True)
+            return 1
+        first = None
+        sent = 0
+        period = 1.0 / args.rate
+        t_end = time.monotonic() + args.seconds
+        nxt = time.monotonic()
+        while not stop.is_set() and time.monotonic() < t_end:
+            st = time.time_ns()
+            rig.publish(st)
+            sent += 1
+            if first is None:
+                first = st
+                print(json.dumps({'first_stamp': st}), flush=True)
+            nxt += period
+            stop.wait(max(0.0, nxt - time.monotonic()))
+        print(json.dumps({'frames_sent': sent, 'first_stamp': first, 'last_stamp': st if sent
+                          else None, 'cameras': cameras}), flush=True)
+    finally:
+        rig.close()
+    return 0
+
+
+if __name__ == '__main__':
+    import sys
+    sys.exit(main())
