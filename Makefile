@@ -1,6 +1,7 @@
 # make test  - set up .venv if needed, (re)install magp_ros, run the whole test suite
 # make demo  - set up likewise, then run the replay on the shipped sample bag
 # make bench - set up likewise, then run the benchmarks (bench/run_all.py)
+# make soak  - set up likewise, then soak magp_node for 20 min (SOAK_ARGS="--minutes 5" for less)
 # make weights - retrain the shipped model from scratch (two phases, ~110 min on 2 cores)
 #
 # The venv is the install prefix: pip installs the package into it for real
@@ -23,7 +24,7 @@ unexport ROS_LOCALHOST_ONLY
 
 PYTEST_ARGS ?=
 
-.PHONY: all install test demo bench weights clean
+.PHONY: all install test demo bench soak weights clean
 
 all: test
 
@@ -59,6 +60,10 @@ $(BENCH_STAMP): requirements-bench.txt $(REQS_STAMP)
 
 bench: install $(BENCH_STAMP)
 	$(PY) bench/run_all.py $(BENCH_ARGS)
+
+SOAK_ARGS ?=
+soak: install
+	$(PY) bench/soak.py $(SOAK_ARGS)
 
 # Reproduce the shipped weights: the two phases they were trained in (about 110 min on 2 cores).
 WEIGHTS_RUN ?= runs/magp
