@@ -381,6 +381,13 @@ class _McapSalvage:
 
 IMAGE = 'sensor_msgs/msg/Image'
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
+# Message types each input kind may have (what the pipeline can read); a topic of another type
+# under an input's name is not used: its messages would reach the adapters as the wrong thing.
+INPUT_MSGTYPES = {
+    'image': (IMAGE,), 'depth': (IMAGE,), 'camera_info': (CAMERA_INFO,),
+    'pose': ('geometry_msgs/msg/PoseStamped', 'geometry_msgs/msg/PoseWithCovarianceStamped',
+             'geometry_msgs/msg/TransformStamped'),
+}
 
 
 def _rel(topic):
@@ -409,15 +416,22 @@ def discover_cameras(topics, params):
     return sorted(ns for ns in found if f'{ns}/{image}' not in depth_topics)
 
 
-def _input_topics(params, topics):
-    """Bag topic -> (camera, kind) for the inputs the node would subscribe to."""
+def _input_topics(params, topics, warn=None):
+    """Bag topic -> (camera, kind) for the inputs the node would subscribe to. A topic of the
+    wrong message type is left out (and passed to ``warn``)."""
     by_rel = {_rel(t): t for t in topics}
     out = {}
     for cam in params.cameras:
         for kind in params.input_kinds():
             bag_topic = by_rel.get(_rel(params.topic(cam, kind)))
-            if bag_topic is not None:
-                out[bag_topic] = (cam, kind)
+            if bag_topic is None:
+                continue
+            if topics[bag_topic] not in INPUT_MSGTYPES[kind]:
+                if warn is not None:
+                    warn(f'magp_replay: {bag_topic} is {topics[bag_topic]}, expected '
+                         f'{" or ".join(INPUT_MSGTYPES[kind])} for {cam} {kind}; not used')
+                continue
+            out[bag_topic] = (cam, kind)
     return out
 
 
@@ -911,22 +925,29 @@ def replay(args):
             cameras, why = list(params.cameras), 'params file'
         else:
             cameras, why = found, 'discovered'
+        # A damaged or empty bag that yields no (usable) camera is nothing processed, not a
+        # usage error.
+        unusable = EXIT_DAMAGED if bag.damage or not sum(bag.counts.values()) else EXIT_USAGE
         if not cameras:
             _warn('magp_replay: no cameras: none found in the bag and none given (--cameras '
                   'or cameras: in the params file)')
-            return EXIT_USAGE, stats
-        by_rel = {_rel(t) for t in bag.topics}
-        absent = [c for c in cameras if _rel(params.topic(c, 'image')) not in by_rel]
+            for d in bag.damage:
+                _warn(f'  damaged: {d}')
+            return unusable, stats
+        types = {_rel(t): mt for t, mt in bag.topics.items()}
+        absent = [c for c in cameras if types.get(_rel(params.topic(c, 'image'))) != IMAGE]
         if absent:
-            _warn(f'magp_replay: camera(s) {absent} have no {params.image_topic} topic in the '
-                  f'bag; cameras found: {found}')
-            return EXIT_USAGE, stats
+            _warn(f'magp_replay: camera(s) {absent} have no {params.image_topic} topic of type '
+                  f'{IMAGE} in the bag; cameras found: {found}')
+            for d in bag.damage:
+                _warn(f'  damaged: {d}')
+            return unusable, stats
         try:
             params = _with_cameras(params, cameras)
         except ValueError as exc:
             _warn(f'magp_replay: {exc}')
             return EXIT_USAGE, stats
-        inputs = _input_topics(params, bag.topics)
+        inputs = _input_topics(params, bag.topics, warn=_warn)
         _say(f'cameras used ({why}): {", ".join(cameras)}')
         for cam in cameras:
             got = [k for t, (c, k) in inputs.items() if c == cam]
