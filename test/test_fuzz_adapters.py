@@ -20,6 +20,7 @@ import os
 import tracemalloc
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 from rosbags.typesys import Stores, get_typestore
 
@@ -925,3 +926,54 @@ def prop_pose_roundtrip(fam, kind, q, t):
 
 def test_pose_roundtrip():
     run_property('pose_roundtrip', prop_pose_roundtrip, 'decoded')
+
+
+# ---- regressions: each raised another exception type, or gave a wrong answer, before ---------
+
+def _rosbags_image(**kw):
+    fields = dict(height=1, width=1, encoding='mono8', is_bigendian=0, step=1,
+                  data=np.zeros(1, np.uint8))
+    fields.update(kw)
+    return TS.types['sensor_msgs/msg/Image'](header=_header('rosbags'), **fields)
+
+
+def _cloud(**kw):
+    msg = ma.points_to_pointcloud2(np.zeros((2, 3), np.float32), cls=TS)
+    for k, v in kw.items():
+        setattr(msg, k, v)
+    return msg
+
+
+@pytest.mark.parametrize('read, msg, message', [
+    (ma.image_to_numpy, _rosbags_image(data=[300]), 'Image.data is not a uint8 sequence'),
+    (ma.image_to_numpy, _rosbags_image(encoding=5), 'Image.encoding is 5, expected a string'),
+    (ma.image_to_numpy, _rosbags_image(encoding='8UC1\n'), "Image.encoding is '8UC1\\n'"),
+    (ma.image_to_numpy, _rclpy('sensor_msgs/msg/Image', height=-1, width=-1, step=0,
+                               encoding='rgb8'), 'Image.height is -1, expected 0 .. 2**32 - 1'),
+    (ma.image_to_rgb, _rosbags_image(height=0, width=2**70, step=2**70,
+                                     data=np.zeros(0, np.uint8)),
+     'Image.width is 1180591620717411303424'),
+    (ma.pointcloud2_to_numpy, _cloud(point_step=2**31, row_step=2**32 - 1, height=0, width=1),
+     'PointCloud2.point_step is 2147483648'),
+    (ma.pointcloud2_to_numpy, _cloud(fields=[TS.types['sensor_msgs/msg/PointField'](
+        name='x', offset=0, datatype=7, count=-3)]), "PointCloud2.fields['x'].count is -3"),
+])
+def test_regressions_raise_message_format_error(read, msg, message):
+    with pytest.raises(ma.MessageFormatError) as e:
+        read(msg)
+    assert message in str(e.value), str(e.value)
+
+
+def test_regression_negative_binning_is_refused_not_a_negative_width():
+    info = ma.intrinsics_to_camera_info(np.array([[100, 0, 50], [0, 100, 40], [0, 0, 1.]]), 100, 80,
+                                        cls=TS)
+    info.binning_x = -3
+    with pytest.raises(ma.MessageFormatError, match='CameraInfo.binning_x is -3'):
+        ma.camera_info_to_intrinsics(info)
+
+
+def test_regression_huge_quaternion_is_normalised_not_identity():
+    msg = make_pose('rclpy', 'geometry_msgs/msg/Pose', (0.0, 0.0, 0.0), (1e200, 1e200, 0.0, 0.0))
+    R = ma.pose_to_matrix(msg)[:3, :3]
+    np.testing.assert_allclose(R, ref_rotation((1.0, 1.0, 0.0, 0.0)), atol=1e-12)
+    assert not np.allclose(R, np.eye(3))
