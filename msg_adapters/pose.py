@@ -109,7 +109,9 @@ def pose_to_matrix(msg) -> np.ndarray:
     m = np.abs(qv).max()
     ok = bool(np.all(np.isfinite(qv)) and m > 0)
     u = qv / m if ok else qv
-    if not (ok and np.linalg.norm(u) > 1e-12 / m):  # |q| > 1e-12, without overflowing
+    with np.errstate(over='ignore'):  # |q| of (1e308, 1.7e308, ..) is inf: big enough
+        big_enough = ok and m * np.linalg.norm(u) > 1e-12
+    if not big_enough:
         raise MessageFormatError(f'{what} is {qv.tolist()}, expected a finite non-zero quaternion')
     if not np.all(np.isfinite(tv)):
         raise MessageFormatError(f'translation is {tv.tolist()}, expected finite values')
