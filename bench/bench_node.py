@@ -132,6 +132,24 @@ def cameras_main(args):
 
 # -- this process: outputs, diagnostics, memory ---------------------------------------------------
 
+def stop_run(cams, node, rx, node_log, lock, timeout):
+    """Tear a run down: kill the camera process, SIGINT the node (SIGKILL after `timeout` s),
+    close the receiver, the node's log and the domain lock. Returns the node's exit code, or
+    'killed'."""
+    if cams is not None and cams.poll() is None:
+        cams.kill()
+    node.send_signal(signal.SIGINT)
+    try:
+        node_rc = node.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        node.kill()
+        node_rc = 'killed'
+    rx.close()
+    node_log.close()
+    lock.close()
+    return node_rc
+
+
 class Receiver:
     def __init__(self):
         import rclpy
@@ -257,17 +275,7 @@ def bench(args):
         time.sleep(1.5)  # the last sets in flight
         load_after = bu.other_load(1.0)
     finally:
-        if cams is not None and cams.poll() is None:
-            cams.kill()
-        node.send_signal(signal.SIGINT)
-        try:
-            node_rc = node.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            node.kill()
-            node_rc = 'killed'
-        rx.close()
-        node_log.close()
-        lock.close()
+        node_rc = stop_run(cams, node, rx, node_log, lock, timeout=20)
 
     with rx.lock:
         arrivals = {k: list(v) for k, v in rx.arrivals.items()}

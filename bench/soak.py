@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -38,7 +37,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 import _benchutil as bu  # noqa: E402
-from bench_node import Receiver, claim_domain, node_command  # noqa: E402
+from bench_node import Receiver, claim_domain, node_command, stop_run  # noqa: E402
 
 RIG = os.path.join(ROOT, 'test', 'test_node_rig.py')
 CAMERAS = ['cam0', 'cam1']
@@ -190,17 +189,7 @@ def soak(args):
         time.sleep(1.0)  # outputs of the last set still on their way
         load_after = bu.other_load(1.0)
     finally:
-        if cams is not None and cams.poll() is None:
-            cams.kill()
-        node.send_signal(signal.SIGINT)
-        try:
-            node_rc = node.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            node.kill()
-            node_rc = 'killed'
-        rx.close()
-        node_log.close()
-        lock.close()
+        node_rc = stop_run(cams, node, rx, node_log, lock, timeout=60)
 
     with rx.lock:
         outputs_received = len(rx.arrivals['magp/points'])
