@@ -29,11 +29,12 @@ RIM_PX = 3
 
 def nn_fill(depth, valid):
     """(filled (H,W) float32, distance to the nearest valid pixel (H,W) in pixels)."""
-    src = np.where(valid, 0, 1).astype(np.uint8)
+    valid = np.ascontiguousarray(valid, dtype=bool)
+    src = np.logical_not(valid).view(np.uint8)
     dist, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    # DIST_LABEL_PIXEL numbers the zero (valid) pixels 1..N in raster order
-    vals = depth.reshape(-1)[np.flatnonzero(valid.reshape(-1))]
-    return vals[labels - 1].astype(np.float32), dist.astype(np.float32)
+    # DIST_LABEL_PIXEL numbers the zero (valid) pixels 1..N in raster order; label 0 is unused
+    vals = np.concatenate([np.zeros(1, np.float32), np.asarray(depth)[valid].astype(np.float32)])
+    return np.take(vals, labels), dist.astype(np.float32, copy=False)
 
 
 def linear_inverse_fill(depth, valid, filled_nn):
@@ -49,88 +50,130 @@ def linear_inverse_fill(depth, valid, filled_nn):
         tri = Delaunay(pts)
     except Exception:           # all samples collinear (one scan line): no triangles
         return filled_nn
-    # rasterise: every pixel of every triangle's bounding box, kept where its barycentric
-    # coordinates are >= 0 (a per-pixel find_simplex walk is ~10x slower)
+    # rasterise by spans: the vertices are integer pixels, so each barycentric numerator is an
+    # integer affine function of (u, v), and a triangle row's inside pixels (all three >= 0,
+    # the exact form of the former float test bc >= -1e-9) are one span found by integer
+    # division. Pixels come in bounding-box scan order, as when every pixel of the bounding
+    # boxes was tested (3x the image on sparse input); a find_simplex walk is slower still.
     corners = pts[tri.simplices]                                              # (T,3,2)
     lo = np.floor(corners.min(1)).astype(np.int64)
     hi = np.ceil(corners.max(1)).astype(np.int64)
     bw, bh = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
     n = bw * bh
-    if n.sum() > 16 * depth.size:   # sliver triangles at the hull: keep the memory bounded
+    if n.sum() > 16 * depth.size:   # sliver triangles at the hull: as before, left to NN
         n = np.where(n > depth.size // 4, 0, n)
-    tid = np.repeat(np.arange(len(n)), n)
-    local = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
-    qu = lo[tid, 0] + local % bw[tid]
-    qv = lo[tid, 1] + local // bw[tid]
-    keep = (qu < depth.shape[1]) & (qv < depth.shape[0])
-    keep[keep] = ~valid[qv[keep], qu[keep]]
-    tid, qu, qv = tid[keep], qu[keep], qv[keep]
-    # barycentric coordinates by hand: scipy's `transform` calls LAPACK per triangle
-    a, e0, e1 = corners[tid, 0], corners[tid, 1] - corners[tid, 0], corners[tid, 2] - corners[tid, 0]
-    r = np.stack([qu, qv], 1) - a
+    c = corners.astype(np.int64)
+    a, e0, e1 = c[:, 0], c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
     den = e0[:, 0] * e1[:, 1] - e1[:, 0] * e0[:, 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        l1 = (r[:, 0] * e1[:, 1] - e1[:, 0] * r[:, 1]) / den
-        l2 = (e0[:, 0] * r[:, 1] - r[:, 0] * e0[:, 1]) / den
-    bc = np.stack([1 - l1 - l2, l1, l2], 1)
-    inside = (bc >= -1e-9).all(1) & (den != 0)
-    s, qu, qv, bc = tid[inside], qu[inside], qv[inside], bc[inside]
-    inv = 1.0 / depth[v, u].astype(np.float64)
-    val = (inv[tri.simplices[s]] * bc).sum(1)
+    t_ok = np.flatnonzero((n > 0) & (den != 0))
+    # one entry per (triangle, bounding-box row)
+    rows = bh[t_ok]
+    rt = np.repeat(t_ok, rows)
+    y = lo[rt, 1] + np.arange(int(rows.sum())) - np.repeat(np.cumsum(rows) - rows, rows)
+    sg = np.sign(den[rt])
+    ax, ay = a[rt, 0], a[rt, 1]
+    e0x, e0y, e1x, e1y = e0[rt, 0], e0[rt, 1], e1[rt, 0], e1[rt, 1]
+    ry = y - ay
+    # sg * numerator_i = A_i * u + B_i >= 0 for l1 = n1 / den, l2 = n2 / den, 1 - l1 - l2
+    A1, B1 = sg * e1y, sg * (-ax * e1y - e1x * ry)
+    A2, B2 = -sg * e0y, sg * (e0x * ry + ax * e0y)
+    A0, B0 = -(A1 + A2), sg * den[rt] - B1 - B2
+    xl, xr = lo[rt, 0], hi[rt, 0]
+    for A, B in ((A1, B1), (A2, B2), (A0, B0)):
+        q = np.floor_divide(B, np.where(A == 0, 1, np.abs(A)))
+        xl = np.where(A > 0, np.maximum(xl, -q), xl)
+        xr = np.where(A < 0, np.minimum(xr, q), xr)
+        xr = np.where((A == 0) & (B < 0), xl - 1, xr)
+    span = np.maximum(xr - xl + 1, 0)
+    pr = np.repeat(np.arange(len(span)), span)
+    qu = xl[pr] + np.arange(int(span.sum())) - np.repeat(np.cumsum(span) - span, span)
+    qv = y[pr]
+    keep = ~valid[qv, qu]
+    pr, qu, qv = pr[keep], qu[keep], qv[keep]
+    s = rt[pr]
+    # barycentric coordinates as before (exact integer numerators, one rounding each)
+    r0, r1 = qu - a[s, 0], qv - a[s, 1]
+    l1 = (r0 * e1[s, 1] - e1[s, 0] * r1) / den[s]
+    l2 = (e0[s, 0] * r1 - r0 * e0[s, 1]) / den[s]
+    inv = (1.0 / depth[v, u].astype(np.float64))[tri.simplices]             # (T,3)
+    val = (inv[s, 0] * (1 - l1 - l2) + inv[s, 1] * l1) + inv[s, 2] * l2   # sum(1)'s order
     out = filled_nn.copy()
     ok = val > 0
     out[qv[ok], qu[ok]] = (1.0 / val[ok]).astype(np.float32)
     return out
 
 
-def _nearest_along(valid, axis, reverse):
-    """Index of the nearest valid pixel before each pixel along rows (axis 1) or columns
-    (axis 0), looking backwards (or forwards if `reverse`); -1 where there is none."""
-    v = valid if axis == 1 else valid.T
-    if reverse:
-        v = v[:, ::-1]
-    idx = np.maximum.accumulate(np.where(v, np.arange(v.shape[1])[None], -1), axis=1)
-    if reverse:
-        idx = np.where(idx >= 0, v.shape[1] - 1 - idx, -1)[:, ::-1]
-    return idx if axis == 1 else idx.T
+_NONE = np.iinfo(np.int32).max     # "no measurement in that direction"
+
+
+def _hole_runs(valid):
+    """The holes of `valid` (n,m) in raster order: their flat indices and the distance to the
+    nearest measurement before and after each along its row (_NONE where the row has none).
+    Works on runs of holes, so it costs O(holes), not O(pixels)."""
+    n, m = valid.shape
+    pv = np.ones((n, m + 2), bool)                 # a measured sentinel at both ends of each row
+    pv[:, 1:-1] = valid
+    f = pv.reshape(-1)
+    starts = np.flatnonzero(f[1:] < f[:-1]) + 1    # each run's first hole, in f
+    lengths = np.flatnonzero(f[1:] > f[:-1]) + 1 - starts
+    row = starts // (m + 2)
+    c0 = starts - row * (m + 2) - 1                # column of each run's first hole
+    run = np.repeat(np.arange(len(starts)), lengths)
+    o = np.arange(run.size) - (np.cumsum(lengths) - lengths)[run]   # position inside the run
+    idx = (row * m + c0)[run] + o
+    before = np.where((c0 > 0)[run], o + 1, _NONE)
+    after = np.where((c0 + lengths < m)[run], lengths[run] - o, _NONE)
+    return idx, before, after
 
 
 def rim_fill(depth, valid, filled_nn, rim_px=RIM_PX):
     """Hole pixels within rim_px of a measurement along a row or column take the farthest of
     the nearest measurements left, right, above and below that are about as close as the
-    nearest one; the rest keep `filled_nn`."""
-    h, w = depth.shape
-    rows, cols = np.indices((h, w))
-    vals, dists = [], []
-    for axis in (1, 0):
-        for reverse in (False, True):
-            idx = _nearest_along(valid, axis, reverse)
-            ok = idx >= 0
-            src = np.clip(idx, 0, (w if axis == 1 else h) - 1)
-            val = depth[rows, src] if axis == 1 else depth[src, cols]
-            vals.append(np.where(ok, val, -np.inf))
-            dists.append(np.where(ok, np.abs((cols if axis == 1 else rows) - idx), np.iinfo(np.int32).max))
-    vals, dists = np.stack(vals), np.stack(dists)
+    nearest one (at most 2 * nearest + 2 pixels away); the rest keep `filled_nn`.
+
+    The four distances come from the runs of holes along the rows and the columns, so only
+    hole pixels are visited (test_fill checks it against the full-image scans it replaced)."""
+    out = np.array(filled_nn, dtype=np.float32, order="C")      # a copy, as np.where made
+    valid = np.ascontiguousarray(valid, dtype=bool)
+    h, w = valid.shape
+    idx, left, right = _hole_runs(valid)
+    if idx.size == 0:
+        return out
+    idx_t, up_t, down_t = _hole_runs(np.ascontiguousarray(valid.T))
+    pos = np.empty(h * w, np.intp)                 # raster index -> position among the holes
+    pos[idx] = np.arange(idx.size)
+    pos = pos[(idx_t % h) * w + idx_t // h]        # the column scan's holes, in raster order
+    up, down = np.empty_like(up_t), np.empty_like(down_t)
+    up[pos], down[pos] = up_t, down_t
+    dists = np.stack([left, right, up, down])      # (4, holes)
     dmin = dists.min(0)
-    near = dists <= 2 * dmin[None] + 2
-    far = np.where(near, vals, -np.inf).max(0)
-    rim = ~valid & (dmin <= rim_px) & np.isfinite(far)
-    return np.where(rim, far, filled_nn).astype(np.float32)
+    sel = np.flatnonzero(dmin <= rim_px)
+    if sel.size == 0:
+        return out
+    idx, dists, dmin = idx[sel], dists[:, sel], dmin[sel]
+    near = dists <= 2 * dmin[None] + 2             # never true for _NONE
+    step = np.array([-1, 1, -w, w])[:, None]
+    src = idx[None] + step * np.where(near, dists, 0)
+    far = np.where(near, np.asarray(depth).reshape(-1)[src], -np.inf).max(0)
+    rim = np.isfinite(far)
+    out.reshape(-1)[idx[rim]] = far[rim]
+    return out
 
 
 def depth_prior(depth):
     """depth (H,W) metres, NaN or <= 0 invalid -> (prior (H,W) float32 metres, dist (H,W)
     pixels to the nearest measurement), or (None, None) when nothing is measured."""
     d = np.asarray(depth, np.float32)
-    valid = np.isfinite(d) & (d > 0)
-    n = int(valid.sum())
+    valid = (d > 0) & (d < np.inf)                  # finite and > 0 (NaN fails both)
+    n = np.count_nonzero(valid)
     if n == 0:
         return None, None
     if n == valid.size:
         return d.copy(), np.zeros(d.shape, np.float32)
-    filled, dist = nn_fill(np.where(valid, d, 0), valid)
+    # the fills read depth only where it is valid: no need to zero the holes first
+    filled, dist = nn_fill(d, valid)
     if n < SPARSE_FRACTION * valid.size:
         filled = linear_inverse_fill(d, valid, filled)
     else:
-        filled = rim_fill(np.where(valid, d, 0), valid, filled)
+        filled = rim_fill(d, valid, filled)
     return filled, dist
