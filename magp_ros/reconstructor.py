@@ -120,11 +120,36 @@ def check_finite(out):
     return out
 
 
+def rig_depth(images, K, T, D):
+    """{view: (sparse depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
+    that have K and a pose but no depth, when another view is posed: features triangulated
+    against the rig and depth carried in from posed depth views (`magp_ros.triangulate`)."""
+    from magp_ros import triangulate as tri
+
+    posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
+    need = [i for i in posed if D[i] is None]
+    if len(posed) < 2 or not need:
+        return {}
+    out = {}
+    for i, (uv, z) in tri.metric_evidence(images, K, T, D, need).items():
+        keep = tri.neighbour_consistent(uv, z)
+        uv, z = uv[keep], z[keep]
+        if len(z) < tri.MIN_POINTS:
+            continue
+        h, w = images[i].shape[:2]
+        d = np.full((h, w), np.nan, np.float32)
+        d[np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)] = z
+        out[i] = (d, len(z))
+    return out
+
+
 class Reconstructor:
     """MAGP inference on numpy arrays. `weights`: path, None (shipped) or 'random' (untrained,
-    for development only)."""
+    for development only). `triangulate`: give views that have a camera but no depth the
+    depth triangulated from the rig (`rig_depth`); False leaves them to the network alone."""
 
-    def __init__(self, weights=None, device="cpu", resolution=None, num_threads=None, bf16=None):
+    def __init__(self, weights=None, device="cpu", resolution=None, num_threads=None, bf16=None,
+                 triangulate=True):
         if num_threads:
             torch.set_num_threads(int(num_threads))
         self.device = torch.device(device)
@@ -143,6 +168,7 @@ class Reconstructor:
         self.cfg = cfg
         self.resolution = int(resolution or meta.get("resolution", DEFAULT_RESOLUTION))
         self.bf16 = bool(bf16) if bf16 is not None else False
+        self.triangulate = bool(triangulate)
         w, h = self.model_size(4 / 3)
         self.input_size = (w, h)
         self.token_dim = cfg.dim + 4          # learned features + (x, y, z, depth) in metres
@@ -193,6 +219,11 @@ class Reconstructor:
     def __call__(self, images, K=None, cam_to_world=None, depth=None):
         images, K_in, T_in, D_in, (h0, w0) = self._check(images, K, cam_to_world, depth)
         v = len(images)
+        given_depth = np.array([d is not None for d in D_in])
+        rig_points = {}
+        if self.triangulate:
+            rig_points = rig_depth(images, K_in, T_in, D_in)
+            D_in = [rig_points[i][0] if i in rig_points else D_in[i] for i in range(v)]
         w, h = self.model_size(w0 / h0)
         sx, sy = w / w0, h / h0
         import cv2
@@ -264,7 +295,8 @@ class Reconstructor:
             "tokens": tokens,
             "scale": s,
             "scale_mode": int(out["scale_mode"][0]),
-            "given": {"K": k_mask, "pose": p_mask, "depth": np.array([d is not None for d in D_in])},
+            "rig_points": {i: int(n) for i, (_, n) in rig_points.items()},
+            "given": {"K": k_mask, "pose": p_mask, "depth": given_depth},
         })
 
     def _geometry_tokens(self, feats, depth, K, T):

@@ -100,11 +100,6 @@ def test_geometry_is_metric_with_depth_given(rig, scene):
         assert np.nanmedian(np.abs(d - scene['depth'][i])) < 0.001
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'known model defect, not a node bug: with the shipped weights the wrist depth is off by a '
-    'median 15.3 % (bound 15 %; 138 % with the previous weights) when only the head sends depth: '
-    'its scale comes from plane-sweep matches across the head+wrist baseline (MODEL_CARD.md, '
-    'known problems 2); strict, so it fails loudly once better weights make it pass'))
 def test_depth_withheld_for_one_camera_is_still_metric(rig, scene):
     rig.stream(1.5, replace={('wrist', 'depth'): None})  # depth stream stops: not waited for
     stamps = rig.stream_until_outputs(2, replace={('wrist', 'depth'): None})
@@ -117,9 +112,10 @@ def test_depth_withheld_for_one_camera_is_still_metric(rig, scene):
         ok = np.isfinite(d)
         assert ok.mean() > 0.99
         rel.append(np.median(np.abs(d[ok] - gt[ok]) / gt[ok]))
-    # Metric from the other camera's depth and the extrinsics: honest bound for a small
-    # CPU model at 160x120 (see the model card for its accuracy on the held-out split).
-    assert np.median(rel) < 0.15, rel
+    # Metric from the other camera's depth carried in through the extrinsics and from features
+    # triangulated across the rig (magp_ros.triangulate)
+    # (measured 0.1 %; 15.3 % before, from the plane sweep alone)
+    assert np.median(rel) < 0.05, rel
     head = by_stamp(rig, '/head/magp/depth', stamps)
     d = ma.depth_to_metres(next(iter(head.values())))
     assert np.nanmedian(np.abs(d - scene['depth'][0])) < 0.001  # still given

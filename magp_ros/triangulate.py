@@ -1,0 +1,189 @@
+"""Metric depth at image features, from the given cameras: the depth of views that have none.
+
+A view with intrinsics and a pose but no depth can only get its scale from the rig's baseline.
+The network's plane sweep finds it on stereo pairs but not across the wide baselines of head +
+wrist rigs, where fronto-parallel windows foreshorten. Local features survive those viewpoint
+changes, and with the cameras given the search is one-dimensional: SIFT keypoints are matched
+only within a band around their epipolar line (mutual best, ratio test), then triangulated.
+Posed depth views add evidence too: their depth, carried into the view through the given poses.
+Samples that disagree with their image neighbours are dropped (`neighbour_consistent`).
+
+The Reconstructor hands the result to the network as that view's sparse depth, the input it
+completes best (the prior of `magp_ros.fill` plus the learned correction). Nothing here is
+learned, and every depth scales exactly with the given translations and depths, so
+f(I, K, R, a*t, a*D) = a * f(I, K, R, t, D) still holds.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+MAX_SIDE = 400          # features are found on the image downscaled to this long side
+BAND_PX = 2.0           # epipolar band half-width, pixels at MAX_SIDE
+RATIO = 0.8             # Lowe's ratio test among the candidates inside the band
+MIN_PARALLAX_DEG = 0.5  # smaller ray angles give depths too uncertain to use
+TRANSFER_POINTS = 4000  # depth pixels carried from a depth view into a view without depth
+MIN_POINTS = 8          # fewer samples than this are no evidence of the view's scale
+
+N_FEATURES = 8000       # many weak features: the low-contrast floors and walls need samples too
+CONTRAST = 0.002        # (0.02 -> 0.002 took image+camera delta<1.25 from 0.54 to 0.67)
+
+
+def _detector():
+    return cv2.SIFT_create(nfeatures=N_FEATURES, contrastThreshold=CONTRAST)
+
+
+def features(rgb):
+    """uint8 RGB (H,W,3) -> (keypoints (N,2) float64 in input pixels, RootSIFT descriptors
+    (N,128) float32). Empty arrays when the image has no texture."""
+    h, w = rgb.shape[:2]
+    f = min(1.0, MAX_SIDE / max(h, w))
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    if f < 1.0:
+        grey = cv2.resize(grey, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
+    kp, desc = _detector().detectAndCompute(grey, None)
+    if desc is None or len(kp) == 0:
+        return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
+    pts = np.array([k.pt for k in kp], np.float64)
+    pts = (pts + 0.5) / f - 0.5                 # back to input pixel centres
+    desc = np.sqrt(desc / np.maximum(desc.sum(1, keepdims=True), 1e-9)).astype(np.float32)  # RootSIFT
+    return pts, desc
+
+
+def fundamental(K0, K1, T0, T1):
+    """F with x1^T F x0 = 0 for pixels x0 of view 0 and x1 of view 1 (cam_to_world T0, T1)."""
+    T = np.linalg.inv(T1) @ T0                  # camera 0 -> camera 1
+    R, t = T[:3, :3], T[:3, 3]
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    return np.linalg.inv(K1).T @ tx @ R @ np.linalg.inv(K0)
+
+
+def epipolar_matches(f0, f1, F, band_px, chunk=1024):
+    """Indices (i0, i1) of mutual-best descriptor matches that lie within band_px of each
+    other's epipolar line and pass the ratio test among the candidates in the band. Only the
+    in-band pairs (a few % of all) get a descriptor distance; rows go in chunks, so memory
+    stays bounded for thousands of keypoints."""
+    (p0, d0), (p1, d1) = f0, f1
+    none = np.zeros(0, int), np.zeros(0, int)
+    if len(p0) < 2 or len(p1) < 2:
+        return none
+    h0, h1 = np.c_[p0, np.ones(len(p0))], np.c_[p1, np.ones(len(p1))]
+    l0 = h1 @ F                                                             # lines in view 0
+    n0 = np.maximum(np.linalg.norm(l0[:, :2], axis=1), 1e-12)
+    rows, cols = [], []
+    for a in range(0, len(p0), chunk):
+        l1 = h0[a:a + chunk] @ F.T                                          # lines in view 1
+        e1 = np.abs(l1 @ h1.T) / np.maximum(np.linalg.norm(l1[:, :2], axis=1, keepdims=True), 1e-12)
+        e0 = np.abs(h0[a:a + chunk] @ l0.T) / n0[None]
+        r, c = np.nonzero((e1 < band_px) & (e0 < band_px))
+        rows.append(r + a)
+        cols.append(c)
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    if len(r) == 0:
+        return none
+    d = np.sqrt(np.maximum(2 - 2 * np.einsum("ij,ij->i", d0[r], d1[c]), 0))  # unit RootSIFT
+    o = np.lexsort((d, r))                                                  # by row, then distance
+    r, c, d = r[o], c[o], d[o]
+    first = np.r_[True, r[1:] != r[:-1]]
+    best = np.flatnonzero(first)
+    has2 = np.r_[best[1:], len(r)] - best >= 2
+    second = np.where(has2, d[np.minimum(best + 1, len(r) - 1)], np.inf)
+    ok = d[best] < RATIO * second
+    # mutual: the match must also be its column's best
+    oc = np.lexsort((d, c))
+    col_first = oc[np.r_[True, c[oc][1:] != c[oc][:-1]]]
+    col_best_row = dict(zip(c[col_first].tolist(), r[col_first].tolist()))
+    i0, i1 = r[best][ok], c[best][ok]
+    mutual = np.array([col_best_row[j] == i for i, j in zip(i0.tolist(), i1.tolist())], bool)
+    return i0[mutual], i1[mutual]
+
+
+def triangulate(p0, p1, K0, K1, T0, T1):
+    """Midpoint triangulation of matched pixels -> (depth in camera 0, depth in camera 1,
+    ray angle in degrees), each (M,). Depths <= 0 mean the point is behind a camera."""
+    r0 = np.c_[p0, np.ones(len(p0))] @ np.linalg.inv(K0).T @ T0[:3, :3].T   # world rays
+    r1 = np.c_[p1, np.ones(len(p1))] @ np.linalg.inv(K1).T @ T1[:3, :3].T
+    c0, c1 = T0[:3, 3], T1[:3, 3]
+    # closest points c0 + a r0, c1 + b r1
+    b = c1 - c0
+    a00, a01, a11 = (r0 * r0).sum(1), -(r0 * r1).sum(1), (r1 * r1).sum(1)
+    y0, y1 = r0 @ b, -(r1 @ b)
+    det = a00 * a11 - a01 * a01
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s0 = (y0 * a11 - a01 * y1) / det
+        s1 = (a00 * y1 - a01 * y0) / det
+        cos = -a01 / np.sqrt(a00 * a11)
+    ang = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    # rays are (u, v, 1) K^-1 in camera coordinates, so the ray parameter is the depth
+    return np.nan_to_num(s0, nan=-1.0), np.nan_to_num(s1, nan=-1.0), ang
+
+
+def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, n=TRANSFER_POINTS, seed=0):
+    """View j's measured depth carried into view i -> (pixels (M,2), depth in view i (M,)).
+    A subsample of j's valid pixels, kept where they land in view i in front of it."""
+    v, u = np.nonzero(np.isfinite(depth_j) & (depth_j > 0))
+    if len(u) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    if len(u) > n:
+        pick = np.random.default_rng(seed).choice(len(u), n, replace=False)
+        u, v = u[pick], v[pick]
+    z = depth_j[v, u].astype(np.float64)
+    X = (np.c_[u, v, np.ones(len(u))] @ np.linalg.inv(K_j).T) * z[:, None]
+    T = np.linalg.inv(T_i) @ T_j
+    Xi = X @ T[:3, :3].T + T[:3, 3]
+    zi = Xi[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (Xi @ K_i.T)[:, :2] / zi[:, None]
+    h, w = shape_i
+    ok = (zi > 0) & np.isfinite(uv).all(1) & (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < h - 0.5)
+    return uv[ok], zi[ok]
+
+
+def metric_evidence(images, K, T, depth, views):
+    """For each view index in `views` (posed, with K, without depth): (pixels (M,2), metric depth
+    (M,)) triangulated against every other posed view, plus depth carried in from posed depth
+    views. K, T, depth: per-view lists with None where not given."""
+    posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
+    feats = {}
+    out = {}
+    for i in views:
+        uv_all, z_all = [], []
+        for j in posed:
+            if j == i:
+                continue
+            if np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) <= 0:
+                continue
+            for k in (i, j):
+                if k not in feats:
+                    feats[k] = features(images[k])
+            h, w = images[i].shape[:2]
+            band = BAND_PX * max(h, w) / MAX_SIDE if max(h, w) > MAX_SIDE else BAND_PX
+            i0, i1 = epipolar_matches(feats[i], feats[j], fundamental(K[i], K[j], T[i], T[j]), band)
+            if len(i0):
+                p0, p1 = feats[i][0][i0], feats[j][0][i1]
+                z0, z1, ang = triangulate(p0, p1, K[i], K[j], T[i], T[j])
+                ok = (z0 > 0) & (z1 > 0) & (ang >= MIN_PARALLAX_DEG)
+                uv_all.append(p0[ok])
+                z_all.append(z0[ok])
+            if depth[j] is not None:
+                uv, z = transfer_depth(depth[j], K[j], T[j], K[i], T[i], images[i].shape[:2])
+                uv_all.append(uv)
+                z_all.append(z)
+        if uv_all:
+            out[i] = (np.concatenate(uv_all), np.concatenate(z_all))
+        else:
+            out[i] = (np.zeros((0, 2)), np.zeros(0))
+    return out
+
+
+def neighbour_consistent(uv, z, k=6, tol=np.log(1.3)):
+    """bool (M,): samples whose log depth is within tol of the median of their k nearest image
+    neighbours (a wrong match lands far from the surface its neighbours agree on)."""
+    from scipy.spatial import cKDTree
+
+    if len(z) <= k:
+        return np.ones(len(z), bool)
+    _, nb = cKDTree(uv).query(uv, k + 1)
+    lz = np.log(z)
+    med = np.median(lz[nb[:, 1:]], axis=1)
+    return np.abs(lz - med) < tol

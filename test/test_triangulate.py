@@ -1,0 +1,101 @@
+"""magp_ros.triangulate: metric depth for views that have a camera but no depth, from the rig.
+Checked against the synthetic ground truth: the geometry is exact, matches land on the right
+surface, and the Reconstructor's camera-only depth gets its scale from the baseline."""
+
+import numpy as np
+import pytest
+
+from magp_ros import eval as ev
+from magp_ros import triangulate as tri
+from magp_ros.reconstructor import Reconstructor, rig_depth
+
+
+def _scene(i):
+    return ev.heldout_scene(i)          # 2 views, 320x240, seed outside training's range
+
+
+def _project(X, K, T):
+    Xc = X @ np.linalg.inv(T)[:3, :3].T + np.linalg.inv(T)[:3, 3]
+    uv = Xc @ K.T
+    return uv[:, :2] / uv[:, 2:], Xc[:, 2]
+
+
+def test_triangulate_recovers_exact_depths():
+    rng = np.random.default_rng(0)
+    K0 = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    K1 = np.array([[250.0, 0, 150], [0, 260, 125], [0, 0, 1]])
+    s = ev.heldout_scene(3)                             # a real head+wrist pose pair
+    T0, T1 = s["cam_to_world"]
+    X = T0[:3, 3] + (T0[:3, :3] @ np.c_[rng.uniform(-0.3, 0.3, (50, 2)), rng.uniform(0.5, 2, 50)].T).T
+    p0, z0 = _project(X, K0, T0)
+    p1, z1 = _project(X, K1, T1)
+    e0, e1, ang = tri.triangulate(p0, p1, K0, K1, T0, T1)
+    np.testing.assert_allclose(e0, z0, rtol=1e-6)
+    np.testing.assert_allclose(e1, z1, rtol=1e-6)
+    assert (ang > 0).all()
+    # the epipolar constraint the matcher searches along
+    F = tri.fundamental(K0, K1, T0, T1)
+    lines = np.c_[p0, np.ones(50)] @ F.T                 # epipolar lines in view 1
+    dist = np.abs((lines * np.c_[p1, np.ones(50)]).sum(1)) / np.linalg.norm(lines[:, :2], axis=1)
+    assert dist.max() < 1e-6                             # pixels
+
+
+@pytest.mark.parametrize("i", [1, 9, 16])       # stereo, head+wrist, ring (110 deg apart)
+def test_epipolar_matches_land_on_the_surface(i):
+    s = _scene(i)
+    K, T, gt = s["K"], s["cam_to_world"], s["depth"]
+    f0, f1 = tri.features(s["rgb"][0]), tri.features(s["rgb"][1])
+    i0, i1 = tri.epipolar_matches(f0, f1, tri.fundamental(K[0], K[1], T[0], T[1]), tri.BAND_PX)
+    assert len(i0) >= 50, (s["rig"], len(i0))
+    assert len(set(i0.tolist())) == len(i0) and len(set(i1.tolist())) == len(i1)   # one-to-one
+    z0, _, _ = tri.triangulate(f0[0][i0], f1[0][i1], K[0], K[1], T[0], T[1])
+    uv = np.round(f0[0][i0]).astype(int)
+    r = z0 / gt[0][uv[:, 1].clip(0, 239), uv[:, 0].clip(0, 319)]
+    assert np.mean(np.abs(r - 1) < 0.05) > 0.6, (s["rig"], np.mean(np.abs(r - 1) < 0.05))
+    assert abs(np.median(r) - 1) < 0.02
+
+
+def test_transfer_depth_agrees_with_the_other_views_depth():
+    s = _scene(9)
+    K, T, gt = s["K"], s["cam_to_world"], s["depth"]
+    uv, z = tri.transfer_depth(gt[1], K[1], T[1], K[0], T[0], gt.shape[1:])
+    assert len(z) > 500
+    g = gt[0][np.round(uv[:, 1]).astype(int).clip(0, 239), np.round(uv[:, 0]).astype(int).clip(0, 319)]
+    # occluded points land behind view 0's surface: most, not all, agree
+    assert np.mean(np.abs(z / g - 1) < 0.02) > 0.5
+    assert np.median(np.abs(z / g - 1)) < 0.02
+
+
+def test_neighbour_consistency_drops_a_wrong_sample():
+    rng = np.random.default_rng(1)
+    uv = rng.uniform(0, 100, (200, 2))
+    z = 2.0 + 0.01 * uv[:, 0]                  # a slanted plane
+    z[17] = 5.0                                # a mismatch far off the surface
+    keep = tri.neighbour_consistent(uv, z)
+    assert not keep[17] and keep.sum() >= 195
+
+
+def test_textureless_views_give_no_rig_depth():
+    s = _scene(9)
+    flat = [np.full_like(s["rgb"][0], 128), np.full_like(s["rgb"][1], 128)]
+    assert rig_depth(flat, list(s["K"]), list(s["cam_to_world"]), [None, None]) == {}
+    out = Reconstructor(num_threads=1)(flat, K=list(s["K"]), cam_to_world=list(s["cam_to_world"]))
+    assert np.isfinite(out["depth"]).all() and out["rig_points"] == {}
+
+
+def test_camera_only_depth_takes_its_scale_from_the_baseline():
+    """The point of the module: with K and poses but no depth, the median scale error over
+    held-out head+wrist, ring and wrist rigs drops below 10 % (it is ~20 % without)."""
+    on, off = Reconstructor(num_threads=1), Reconstructor(num_threads=1, triangulate=False)
+    err_on, err_off = [], []
+    for i in (9, 11, 12, 14, 16, 25, 27, 29):     # non-stereo rigs, 37-110 deg apart
+        s = _scene(i)
+        args = (list(s["rgb"]),)
+        kw = dict(K=list(s["K"]), cam_to_world=list(s["cam_to_world"]))
+        o = on(*args, **kw)
+        assert o["rig_points"], s["rig"]
+        assert not o["given"]["depth"].any()       # triangulated depth is not reported as given
+        err_on.append(ev.scale_error(o["depth"], s["depth"])[0])
+        err_off.append(ev.scale_error(off(*args, **kw)["depth"], s["depth"])[0])
+    assert np.median(err_on) < 0.10, err_on
+    assert np.median(err_on) < 0.5 * np.median(err_off), (err_on, err_off)
