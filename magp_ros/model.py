@@ -550,10 +550,12 @@ class MAGP(nn.Module):
 
         kp = k_mask & pose_mask
         sweep_mask = kp & (kp.sum(1, keepdim=True) >= 2)                       # needs >= 2 posed views
-        if sweep_mask.any():
+        # the sweep only informs views without depth (with depth in every view its cost moved
+        # the held-out hole-filling error by < 0.01 %): RGB-D rigs skip its O(V^2) warps
+        if (sweep_mask & ~has_depth).any():
             with torch.autocast(dev.type, enabled=False):     # geometry stays fp32 under bf16
                 cost, sweep_logd, sweep_conf, reliable = self.plane_sweep(images, K, T_rel, sweep_mask)
-        else:  # nothing to triangulate: skip the sweep's O(V^2) warps (its output would be zeros)
+        else:  # nothing to triangulate, or every posed view has depth: zero cost
             hs, ws = H // cfg.sweep_stride, W // cfg.sweep_stride
             cost = images.new_zeros(b, v, cfg.sweep_planes, hs, ws)
             sweep_logd = sweep_conf = images.new_zeros(b, v, 1, hs, ws)
