@@ -48,15 +48,18 @@ def scale_intrinsics(K, sx, sy):
 
 
 def backproject(depth, K, cam_to_world):
-    """depth (H,W) metres, K (3,3), cam_to_world (4,4) -> world points (H,W,3); NaN stays NaN."""
+    """depth (H,W) metres, K (3,3), cam_to_world (4,4) -> world points (H,W,3) float32; NaN
+    stays NaN. Each pixel's world ray (R K^-1 (u, v, 1), unit camera z) is built from one row and
+    one column of offsets, so the only full-size work is one multiply and one add."""
     h, w = depth.shape
-    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    x = (u - K[0, 2]) / K[0, 0] * depth
-    y = (v - K[1, 2]) / K[1, 1] * depth
-    pc = np.stack([x, y, depth], -1)
-    R = cam_to_world[:3, :3].astype(np.float32)
-    t = cam_to_world[:3, 3].astype(np.float32)
-    return pc @ R.T + t
+    R = np.asarray(cam_to_world, np.float64)[:3, :3]
+    t = np.asarray(cam_to_world, np.float64)[:3, 3].astype(np.float32)
+    x = ((np.arange(w) - K[0, 2]) / K[0, 0])[:, None] * R[:, 0]                 # (W,3)
+    y = ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None] * R[:, 1] + R[:, 2]       # (H,3)
+    rays = x.astype(np.float32)[None] + y.astype(np.float32)[:, None]           # (H,W,3)
+    rays *= np.asarray(depth, np.float32)[..., None]
+    rays += t
+    return rays
 
 
 def _float_array(x, i, name, dtype=np.float64):
