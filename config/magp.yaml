@@ -18,7 +18,7 @@
     resolution: 0                 # model input width (px); 0 = the model's default
     weights: ""                   # "" = shipped weights
     device: cpu
-    num_threads: 0                # 0 = torch's default
+    num_threads: 0                # 0 = every core but one (at least one)
     cloud_stride: 2               # magp/points: every 2nd pixel in x and y; 1 = all
     publish_tokens: true
     output_reliability: reliable  # reliable | best_effort

@@ -422,7 +422,9 @@ class DPTHead(nn.Module):
         x = self.fuse4(torch.cat([at(x, s4), at(rgb, s4, "area"), at(prior, s4, "area"), at(sweep_conf, s4, "area")], 1))
         s2 = (H // 2, W // 2)
         x = self.fuse2(torch.cat([at(x, s2), at(rgb, s2, "area"), at(prior, s2, "area")], 1))
-        x = self.out(torch.cat([at(x, (H, W)), rgb, prior], 1))
+        x = self.out[1](self.out[0](torch.cat([at(x, (H, W)), rgb, prior], 1)))
+        with torch.autocast(x.device.type, enabled=False):  # bf16 would quantise the output to ~0.4 %
+            x = self.out[2](x.float())
         logd = prior[:, :1] * prior[:, 2:3] + x[:, :1]
         return logd, x[:, 1:2]
 
@@ -570,7 +572,8 @@ class MAGP(nn.Module):
         tok = self.norm(tok)
 
         # ---- heads
-        intr, R_pred, t_pred = self.camera_head(tok[:, :, 0])
+        with torch.autocast(dev.type, enabled=False):          # intrinsics and poses in fp32
+            intr, R_pred, t_pred = self.camera_head(tok[:, :, 0].float())
         fx, fy = torch.exp(intr[..., 0]) * W, torch.exp(intr[..., 1]) * H
         cx, cy = intr[..., 2] * W, intr[..., 3] * H
         K_pred = torch.zeros(b, v, 3, 3, device=dev)

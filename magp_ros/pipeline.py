@@ -25,6 +25,7 @@ depth or pose as missing, listing it in ``result.problems``.
 """
 
 from dataclasses import dataclass, field
+import os
 import re
 import time
 
@@ -121,12 +122,20 @@ class PipelineResult(list):
         self.num_points = num_points
 
 
+def default_threads():
+    """Model threads when `num_threads` is 0: every core but one, at least one. The model shares
+    the CPU with DDS, the executor and the robot's drivers, and an OpenMP team that needs every
+    core stalls whenever another process holds one (2 cores, one busy: 2 threads took 1.5 s a
+    forward, 1 thread 64 ms)."""
+    return max(1, (os.cpu_count() or 1) - 1)
+
+
 def make_reconstructor(params):
     """The `Reconstructor` the parameters ask for (weights, device, resolution, threads)."""
     from magp_ros.reconstructor import Reconstructor
     return Reconstructor(weights=params.weights or None, device=params.device,
                          resolution=params.resolution or None,
-                         num_threads=params.num_threads or None)
+                         num_threads=params.num_threads or default_threads())
 
 
 def output_topics(params):

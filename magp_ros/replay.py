@@ -33,9 +33,11 @@ import json
 import math
 import os
 import pathlib
+import queue
 import shutil
 import signal
 import sys
+import threading
 import time
 from collections import Counter, defaultdict, deque
 
@@ -47,6 +49,7 @@ __all__ = ['BagInput', 'BagOutput', 'InputError', 'OutputExists', 'discover_came
 NS = 1_000_000_000
 EXIT_OK, EXIT_DAMAGED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 INCOMPLETE_SUFFIX = '.incomplete'
+QUEUE_MESSAGES = 64  # output messages waiting for the writer thread (a few sets)
 # Salvaged mcap files are read in file order; writers may group messages (ours group by topic
 # within 1 s windows), so messages are re-ordered over this much receive time.
 SALVAGE_REORDER_NS = 3 * NS
@@ -467,6 +470,39 @@ class BagOutput:
         self._conns = {}
         self.counts = Counter()
         self.done = False
+        # Serialising and compressing a set's outputs (~40 ms with zstd) overlaps the next set's
+        # model on a writer thread; a bounded queue keeps memory flat (a few sets).
+        self._queue = queue.Queue(maxsize=QUEUE_MESSAGES)
+        self._error = None
+        self._thread = threading.Thread(target=self._drain, name='magp_replay_writer', daemon=True)
+        self._thread.start()
+
+    def _drain(self):
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is not None:
+                continue                      # failed: discard the rest, the main thread raises
+            try:
+                topic, msgtype, log_ns, msg, cdr, msgdef = item
+                if cdr is None:
+                    cdr = self.ts.serialize_cdr(msg, msgtype)
+                self._writer.write(self._conn(topic, msgtype, msgdef), log_ns, cdr)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
+                self._error = exc
+
+    def _put(self, item):
+        if self._error is not None:
+            raise self._error
+        if not self._thread.is_alive():
+            raise RuntimeError('magp_replay: the output writer stopped')
+        self._queue.put(item)
+
+    def _stop(self):
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
 
     def _conn(self, topic, msgtype, msgdef=None):
         conn = self._conns.get(topic)
@@ -482,20 +518,22 @@ class BagOutput:
         return conn
 
     def write(self, topic, msg, log_ns):
-        msgtype = msg.__msgtype__
-        data = self.ts.serialize_cdr(msg, msgtype)
-        self._writer.write(self._conn(topic, msgtype), int(log_ns), data)
+        """Queue `msg` for writing; the message must not change afterwards."""
+        self._put((topic, msg.__msgtype__, int(log_ns), msg, None, None))
         self.counts[topic] += 1
 
     def write_raw(self, topic, msgtype, cdr, log_ns, msgdef=None):
         if msgdef is None and msgtype not in self.ts.types:
             raise ValueError(f'{msgtype} needs its message definition')
-        self._writer.write(self._conn(topic, msgtype, None if msgtype in self.ts.types
-                                      else msgdef), int(log_ns), cdr)
+        self._put((topic, msgtype, int(log_ns), None, cdr,
+                   None if msgtype in self.ts.types else msgdef))
         self.counts[topic] += 1
 
     def commit(self):
         """Finish the bag and move it to `path` (replacing an old one)."""
+        self._stop()
+        if self._error is not None:
+            raise self._error
         self._writer.close()
         old = None
         if self.path.exists() or self.path.is_symlink():
@@ -513,6 +551,8 @@ class BagOutput:
         """Drop everything written (interrupted or failed run)."""
         if self.done:
             return
+        self._error = self._error or RuntimeError('aborted')   # the writer discards the rest
+        self._stop()
         try:
             self._writer.abort()
         finally:
