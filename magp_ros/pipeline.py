@@ -518,7 +518,7 @@ class Pipeline:
         Ts = [v.T for v in views]
         t1 = time.perf_counter()
         try:
-            out = self.rec(images, K=Ks, cam_to_world=Ts, depth=depths)
+            out = self.rec(images, K=Ks, cam_to_world=Ts, depth=depths, points=False)
         except ValueError as exc:
             m = re.search(r'view (\d+)', str(exc))
             cam = input_set.cameras[int(m.group(1))].name if m and int(
@@ -552,9 +552,12 @@ class Pipeline:
             T_out.append(T)
         # The fused cloud: every stride-th pixel of every view; points_to_pointcloud2 drops
         # the non-finite ones, so invalid depth is marked NaN.
+        from magp_ros.reconstructor import backproject
         n = self.params.cloud_stride
-        pts = out['points'][:, ::n, ::n]
         D = out['depth'][:, ::n, ::n]
+        # pixel (n j, n i) of the full view is pixel (j, i) of the subsampled one: K / n
+        pts = np.stack([backproject(D[i], _scale_K_stride(out['K'][i], n), out['cam_to_world'][i])
+                        for i in range(len(D))])
         bad = ~(np.isfinite(D) & (D > 0))
         if fix is not None:
             pts = pts @ fix[:3, :3].T.astype(np.float32)
@@ -609,6 +612,13 @@ class Pipeline:
             outputs, stamp_ns=stamp, problems=problems, missing=missing, num_points=num_points,
             timings={'decode': t1 - t0, 'model': t2 - t1, 'backproject': t3 - t2,
                      'serialise': t4 - t3})
+
+
+def _scale_K_stride(K, n):
+    """K of the view subsampled as image[::n, ::n] (pixel (j, i) there is (n j, n i) here)."""
+    K = np.array(K, dtype=np.float64)
+    K[:2] /= n
+    return K
 
 
 def _scale_K(K, sx, sy):

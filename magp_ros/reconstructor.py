@@ -115,6 +115,8 @@ def check_finite(out):
     different scale overflow the network) rather than return it."""
     for key in ("depth", "confidence", "K", "cam_to_world", "points", "tokens"):
         a = out[key]
+        if a is None:
+            continue
         bad = [i for i in range(a.shape[0]) if not np.isfinite(a[i]).all()]
         if bad:
             raise ValueError(f"view {bad[0]}: the {key} computed is not finite (views {bad}); the given "
@@ -232,7 +234,9 @@ class Reconstructor:
 
     # ------------------------------------------------------------------ inference
     @torch.inference_mode()
-    def __call__(self, images, K=None, cam_to_world=None, depth=None):
+    def __call__(self, images, K=None, cam_to_world=None, depth=None, points=True):
+        """See the module docstring; `points=False` skips the full-resolution point maps
+        (`points` is then None) for callers that back-project a subsample themselves."""
         images, K_in, T_in, D_in, (h0, w0) = self._check(images, K, cam_to_world, depth)
         v = len(images)
         given_depth = np.array([d is not None for d in D_in])
@@ -300,14 +304,17 @@ class Reconstructor:
         T_pred[ref] = np.eye(4)     # the reference view defines the frame
         T_out = np.stack([T_in[i] if T_in[i] is not None else T_ref @ T_pred[i] for i in range(v)])
 
-        points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)])
+        if points:
+            points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)]).astype(np.float32, copy=False)
+        else:
+            points = None
         tokens = self._geometry_tokens(out["tokens"].float()[0].cpu().numpy(), depth_out, K_out, T_out)
         return check_finite({
             "depth": depth_out,
             "confidence": conf,
             "K": K_out,
             "cam_to_world": T_out,
-            "points": points.astype(np.float32),
+            "points": points,
             "tokens": tokens,
             "scale": s,
             "scale_mode": int(out["scale_mode"][0]),
