@@ -163,11 +163,13 @@ class Reconstructor:
     """MAGP inference on numpy arrays. `weights`: path, None (shipped) or 'random' (untrained,
     for development only). `triangulate`: give views that have a camera but no depth the
     depth triangulated from the rig (`rig_depth`); False leaves them to the network alone.
+    `relpose`: give views without extrinsics the pose found from matched features
+    (`magp_ros.relpose`) where it is well supported; False keeps the camera head's.
     `bf16`: autocast the network to bfloat16 (None: where the CPU has native bf16; the plane
     sweep and all geometry stay float32; magp_eval's figures are the same to 4 digits)."""
 
     def __init__(self, weights=None, device="cpu", resolution=None, num_threads=None, bf16=None,
-                 triangulate=True):
+                 triangulate=True, relpose=True):
         if num_threads:
             torch.set_num_threads(int(num_threads))
         self.device = torch.device(device)
@@ -187,6 +189,7 @@ class Reconstructor:
         self.resolution = int(resolution or meta.get("resolution", DEFAULT_RESOLUTION))
         self.bf16 = bool(bf16) if bf16 is not None else (self.device.type == "cpu" and cpu_has_bf16())
         self.triangulate = bool(triangulate)
+        self.relpose = bool(relpose)
         w, h = self.model_size(4 / 3)
         self.input_size = (w, h)
         self.token_dim = cfg.dim + 4          # learned features + (x, y, z, depth) in metres
@@ -303,6 +306,7 @@ class Reconstructor:
         T_pred = out["cam_to_ref"].float()[0].cpu().numpy().astype(np.float64)
         T_pred[ref] = np.eye(4)     # the reference view defines the frame
         T_out = np.stack([T_in[i] if T_in[i] is not None else T_ref @ T_pred[i] for i in range(v)])
+        matched = self._poses_from_matches(images, K_in, T_in, D_in, K_out, T_out, ref) if self.relpose else {}
 
         if points:
             points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)]).astype(np.float32, copy=False)
@@ -319,8 +323,43 @@ class Reconstructor:
             "scale": s,
             "scale_mode": int(out["scale_mode"][0]),
             "rig_points": {i: int(n) for i, (_, n) in rig_points.items()},
+            "pose_matches": matched,
             "given": {"K": k_mask, "pose": p_mask, "depth": given_depth},
         })
+
+    @staticmethod
+    def _poses_from_matches(images, K_in, T_in, D, K_out, T_out, ref):
+        """Views without extrinsics get their pose relative to the reference view from matched
+        features (`magp_ros.relpose`), where enough matches support it; the camera head's
+        prediction stays otherwise. A translation known only in direction keeps the network's
+        length. Views without K take the focal length the estimate found. Updates K_out and
+        T_out in place; returns {view: supporting matches}."""
+        from magp_ros import relpose
+
+        done = {}
+        feats = {}
+        for i in range(len(images)):
+            if i == ref or T_in[i] is not None:
+                continue
+            for k in (ref, i):
+                if k not in feats:
+                    feats[k] = relpose.features(images[k])
+            r = relpose.relative_pose(images[ref], images[i], D[ref], D[i], K_in[ref], K_in[i],
+                                      feats=(feats[ref], feats[i]))
+            if r is None or not r["reliable"]:
+                continue
+            t = r["t"]
+            if not r["metric"]:
+                t = t * np.linalg.norm((np.linalg.inv(T_out[ref]) @ T_out[i])[:3, 3])
+            T_rel = np.eye(4)
+            T_rel[:3, :3], T_rel[:3, 3] = r["R"], t
+            T_out[i] = T_out[ref] @ T_rel
+            if K_in[i] is None:
+                K_out[i] = r["K1"]
+            if K_in[ref] is None and not done:
+                K_out[ref] = r["K0"]
+            done[i] = r["n_inl"]
+        return done
 
     def _geometry_tokens(self, feats, depth, K, T):
         """Geometry tokens (V, T, C+4): the network's final tokens followed by each token's

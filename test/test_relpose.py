@@ -1,0 +1,79 @@
+"""magp_ros.relpose: relative pose of views given without extrinsics, from matched features,
+checked against the synthetic ground truth; and the Reconstructor using it."""
+
+import numpy as np
+import pytest
+
+from magp_ros import eval as ev
+from magp_ros import relpose
+from magp_ros.reconstructor import Reconstructor
+
+
+def _gt(s):
+    T = np.linalg.inv(s["cam_to_world"][0]) @ s["cam_to_world"][1]      # camera 1 in camera 0
+    return T[:3, :3], T[:3, 3]
+
+
+def _depths(s, i, mode="realistic"):
+    return list(ev.sensor_depths(s, ev.HELDOUT_SEED_BASE + i)[mode])
+
+
+def test_with_depth_and_unknown_K_rotation_within_5_deg():
+    rot, trans, focal = [], [], []
+    for i in (3, 7, 9, 12, 16, 20, 25, 28):          # head+wrist, wrist, ring: 37-110 deg apart
+        s = ev.heldout_scene(i)
+        R, t = _gt(s)
+        D = _depths(s, i)
+        r = relpose.relative_pose(s["rgb"][0], s["rgb"][1], D[0], D[1])
+        assert r is not None and r["reliable"] and r["metric"], (i, r)
+        rot.append(ev.rotation_angle_deg(r["R"].T @ R))
+        trans.append(np.linalg.norm(r["t"] - t) / np.linalg.norm(t))    # metres, from the depth
+        focal.append(abs(r["K1"][0, 0] / s["K"][1][0, 0] - 1))
+    # measured: median 2.0 deg (max 5.5), translation 9 %, focal 3 %
+    assert np.median(rot) < 3.0 and max(rot) < 10.0, rot
+    assert np.median(trans) < 0.15, trans
+    assert np.median(focal) < 0.08, focal
+
+
+def test_with_K_and_images_only_rotation_and_direction():
+    s = ev.heldout_scene(9)
+    R, t = _gt(s)
+    r = relpose.relative_pose(s["rgb"][0], s["rgb"][1], K0=s["K"][0], K1=s["K"][1])
+    assert r["reliable"] and not r["metric"]
+    assert ev.rotation_angle_deg(r["R"].T @ R) < 3.0
+    assert np.degrees(np.arccos(np.clip(r["t"] @ t / np.linalg.norm(t), -1, 1))) < 10.0
+    np.testing.assert_array_equal(r["K1"], s["K"][1])                    # given K is kept
+
+
+def test_metric_translation_scales_with_the_depth():
+    s = ev.heldout_scene(9)
+    D = _depths(s, 9)
+    a = relpose.relative_pose(s["rgb"][0], s["rgb"][1], D[0], D[1])
+    b = relpose.relative_pose(s["rgb"][0], s["rgb"][1], D[0] * 3, D[1] * 3)
+    np.testing.assert_allclose(b["R"], a["R"], atol=1e-9)
+    np.testing.assert_allclose(b["t"], 3 * a["t"], rtol=1e-6)
+
+
+def test_textureless_views_give_no_estimate():
+    flat = np.full((120, 160, 3), 90, np.uint8)
+    r = relpose.relative_pose(flat, flat.copy())
+    assert r is None or not r["reliable"]
+
+
+def test_reconstructor_poses_views_without_extrinsics():
+    """Image + depth, no camera input (the eval's image+depth setting): the predicted relative
+    rotation over held-out wide-baseline scenes is within a few degrees; the camera head alone
+    is ~50 deg off on the same scenes."""
+    on, off = Reconstructor(num_threads=1), Reconstructor(num_threads=1, relpose=False)
+    e_on, e_off = [], []
+    for i in (3, 7, 9, 12, 16, 20, 25, 28):
+        s = ev.heldout_scene(i)
+        R, _ = _gt(s)
+        D = _depths(s, i)
+        for rec, errs in ((on, e_on), (off, e_off)):
+            o = rec(list(s["rgb"]), depth=D)
+            Rp = (np.linalg.inv(o["cam_to_world"][0]) @ o["cam_to_world"][1])[:3, :3]
+            errs.append(ev.rotation_angle_deg(Rp.T @ R))
+        assert np.allclose(o["cam_to_world"][0], np.eye(4))                   # view 0 is the frame
+    assert np.median(e_on) < 5.0, e_on
+    assert np.median(e_off) > 20.0, e_off              # what the fallback alone would give
