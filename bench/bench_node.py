@@ -1,9 +1,10 @@
 """magp_node end to end over DDS: sustained output rate, latency, memory, time per stage.
 
     python bench/bench_node.py [--seconds 30] [--rate 15] [--size 640x480] [--weights PATH]
-                               [--min-frame-period S] [--shm] [--json out.json]
+                               [--min-frame-period S] [--no-shm] [--json out.json]
 
-Three processes on a private ROS domain, real rclpy on rmw_fastrtps_cpp:
+Three processes on a private ROS domain, real rclpy on rmw_fastrtps_cpp, configured as the
+README recommends for cameras (shared-memory Fast DDS profile, min_frame_period 0.05 s):
 - magp_node (the installed executable, as `ros2 run` finds it), two cameras with extrinsics;
 - a camera process publishing both cameras' rgb8 image, 16UC1 depth (mm) and camera info at
   --rate Hz (sensor-data QoS, stamps from the wall clock, the second camera 3 ms after the
@@ -372,10 +373,13 @@ def main():
     ap.add_argument('--size', default='640x480', help='image size WxH')
     ap.add_argument('--weights', default='', help="node's weights (default: shipped)")
     ap.add_argument('--threads', type=int, default=0, help="node's num_threads (0: default)")
-    ap.add_argument('--min-frame-period', type=float, default=0.0,
-                    help='node parameter min_frame_period (s)')
-    ap.add_argument('--shm', action='store_true',
-                    help='all three processes use config/fastdds_shm.xml')
+    ap.add_argument('--min-frame-period', type=float, default=0.05,
+                    help='node parameter min_frame_period (s); the README\'s recommended '
+                         '0.75 x the frame period (0 = wait for the next frame, as '
+                         'message_filters does without an inter-message bound)')
+    ap.add_argument('--shm', action=argparse.BooleanOptionalAction, default=True,
+                    help='all three processes use config/fastdds_shm.xml, the profile the '
+                         'README recommends for images (--no-shm: Fast DDS defaults)')
     ap.add_argument('--quick', action='store_true', help='short run (smoke test)')
     ap.add_argument('--json', help='write the results here')
     ap.add_argument('--cameras-process', action='store_true', help=argparse.SUPPRESS)
