@@ -315,7 +315,7 @@ def worker_bf16acc(spec):
     from magp_ros.reconstructor import Reconstructor
 
     weights, wlabel = _weights()
-    r32 = Reconstructor(weights=weights)
+    r32 = Reconstructor(weights=weights, bf16=False)
     r16 = Reconstructor(weights=weights, bf16=True)
     r16.model.load_state_dict(r32.model.state_dict())      # identical weights even when random
     res = {}
@@ -543,23 +543,28 @@ def figures(d, res0):
                        note="model-shaped GEMMs: " + "; ".join(
                            f"{k} {v:.0f}" for k, v in d["ceiling"]["model_shaped"]["fp32"].items()) + " (fp32)"))
 
-    c2 = find(d, 2, res0)
-    c4 = find(d, 4, res0)
-    b2 = find(d, 2, res0, bf16=True)
+    # targets on the dtype the Reconstructor uses by default here (bf16 where the CPU has it)
+    from magp_ros.reconstructor import cpu_has_bf16
+
+    default_bf16 = cpu_has_bf16()
+    dt = "bf16" if default_bf16 else "fp32"
+    c2 = find(d, 2, res0, bf16=default_bf16)
+    c4 = find(d, 4, res0, bf16=default_bf16)
     if c2:
-        F.append(bu.figure("target: 2 views default <= 50 ms (Reconstructor call, fp32)",
+        F.append(bu.figure(f"target: 2 views default <= 50 ms (Reconstructor call, {dt}, the default here)",
                            round(c2["call_ms"]["median"], 1), "ms", "<= 50", c2["call_ms"]["median"] <= 50))
-        ratio = c2["gflops_per_s"] / ceil["fp32"]
-        F.append(bu.figure("target: 2 views default >= 40% of the matmul ceiling (fp32 model, fp32 ceiling)",
+        ratio = c2["gflops_per_s"] / ceil[dt]
+        F.append(bu.figure(f"target: 2 views default >= 40% of the matmul ceiling ({dt} model, {dt} ceiling)",
                            round(100 * ratio, 1), "%", ">= 40", ratio >= 0.40))
         F.append(bu.figure("target: peak RSS <= 1 GB (2 views default)", round(c2["peak_rss_mb"]), "MB",
                            "<= 1024", c2["peak_rss_mb"] <= 1024))
-    if b2:
-        ratio = b2["gflops_per_s"] / ceil["bf16"]
-        F.append(bu.figure("2 views default bf16: share of the bf16 matmul ceiling", round(100 * ratio, 1), "%",
-                           note="target applies to the dtype the model ships with (fp32 by default)"))
+    other = find(d, 2, res0, bf16=not default_bf16)
+    if other:
+        odt = "fp32" if default_bf16 else "bf16"
+        F.append(bu.figure(f"2 views default {odt}: call / share of the {odt} matmul ceiling",
+                           f"{other['call_ms']['median']:.1f} ms / {100 * other['gflops_per_s'] / ceil[odt]:.1f} %", ""))
     if c4:
-        F.append(bu.figure("target: 4 views default <= 100 ms (Reconstructor call, fp32)",
+        F.append(bu.figure(f"target: 4 views default <= 100 ms (Reconstructor call, {dt})",
                            round(c4["call_ms"]["median"], 1), "ms", "<= 100", c4["call_ms"]["median"] <= 100))
         F.append(bu.figure("target: peak RSS <= 1 GB (4 views default)", round(c4["peak_rss_mb"]), "MB",
                            "<= 1024", c4["peak_rss_mb"] <= 1024))

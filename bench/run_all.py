@@ -152,17 +152,23 @@ def compare(results):
     if c2 is None:
         return []
     da3 = p["details"]["runs"]["fp32"]["forward_ms"]["median"]
+    ours_fwd = c2["forward_ms"]["median"]
     ours = c2["call_ms"]["median"]
-    F = [bu.figure("target: 2 views default >= 10x faster than DA3-Small (fp32 both, same 2x280x280 input)",
-                   round(da3 / ours, 1), "x", ">= 10", da3 / ours >= 10,
-                   note=f"DA3-Small forward {da3:.0f} ms vs MAGP Reconstructor call {ours:.1f} ms")]
+    # like for like: network forward against network forward; the Reconstructor call also
+    # resizes, completes the depth and back-projects every pixel, which DA3's forward does not
+    F = [bu.figure("target: 2 views default >= 10x faster than DA3-Small (fp32 forward both, same 2x280x280 input)",
+                   round(da3 / ours_fwd, 1), "x", ">= 10", da3 / ours_fwd >= 10,
+                   note=f"DA3-Small forward {da3:.0f} ms vs MAGP forward {ours_fwd:.1f} ms"),
+         bu.figure("DA3-Small forward / MAGP whole Reconstructor call (fp32)", round(da3 / ours, 1), "x",
+                   note=f"{da3:.0f} ms vs {ours:.1f} ms (resize, depth completion and points included)")]
     if "bf16" in p["details"]["runs"]:
         b2 = next((c for c in m["details"]["configs"] if (c["spec"]["views"], c["spec"]["bf16"], c["spec"]["setting"]) == (2, True, "full")
                    and c["spec"]["in"] == 280), None)
         if b2:
             d16 = p["details"]["runs"]["bf16"]["forward_ms"]["median"]
-            F.append(bu.figure("2 views default, both in bf16 autocast: DA3-Small / MAGP", round(d16 / b2["call_ms"]["median"], 1), "x",
-                               note=f"{d16:.0f} ms vs {b2['call_ms']['median']:.1f} ms"))
+            F.append(bu.figure("2 views default, both in bf16 autocast: DA3-Small forward / MAGP forward (call)",
+                               f"{d16 / b2['forward_ms']['median']:.1f} ({d16 / b2['call_ms']['median']:.1f})", "x",
+                               note=f"{d16:.0f} ms vs {b2['forward_ms']['median']:.1f} ({b2['call_ms']['median']:.1f}) ms"))
     return F
 
 
