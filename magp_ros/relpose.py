@@ -254,7 +254,7 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
     C = (s[..., 0] - s[..., 1]) / (s[..., 0] + s[..., 1]) + wp[0] * (np.log(f0s) - lp[0])[:, None] ** 2 \
         + wp[1] * (np.log(f1s) - lp[1])[None] ** 2
     i, j = np.unravel_index(C.argmin(), C.shape)
-    r = _E_pose(a, b, _K(f0s[i], c[0]), _K(f1s[j], c[1]))
+    r = _E_pose(a, b, _K(f0s[i], c[0]), _K(f1s[j], c[1]), method=cv2.USAC_ACCURATE)
     if r is None or r[2].sum() < 6:
         return None
     R0, t0, m = r
