@@ -416,7 +416,8 @@ class DPTHead(nn.Module):
                 return z
             if mode == "area":
                 return F.adaptive_avg_pool2d(z, size)
-            return F.interpolate(z, size=size, mode=mode, align_corners=False)
+            # fp32: bilinear upsampling of bf16 maps is twice as slow on CPU
+            return F.interpolate(z.float(), size=size, mode=mode, align_corners=False)
 
         s4 = (H // 4, W // 4)
         x = self.fuse4(torch.cat([at(x, s4), at(rgb, s4, "area"), at(prior, s4, "area"), at(sweep_conf, s4, "area")], 1))
@@ -558,11 +559,13 @@ class MAGP(nn.Module):
             with torch.autocast(dev.type, enabled=False):     # geometry stays fp32 under bf16
                 cost, sweep_logd, sweep_conf, reliable = self.plane_sweep(images, K, T_rel, sweep_mask)
         else:  # nothing to triangulate, or every posed view has depth: zero cost
-            hs, ws = H // cfg.sweep_stride, W // cfg.sweep_stride
-            cost = images.new_zeros(b, v, cfg.sweep_planes, hs, ws)
-            sweep_logd = sweep_conf = images.new_zeros(b, v, 1, hs, ws)
+            cost = None
+        if cost is None:   # zeros at the resolutions they are used at, not pooled or upsampled
+            cost_p = images.new_zeros(b * v, hp * wp, cfg.sweep_planes)
+            sweep_logd = sweep_conf = images.new_zeros(b, v, 1, H, W)
             reliable = torch.zeros_like(sweep_logd, dtype=torch.bool)
-        cost_p = F.adaptive_avg_pool2d(cost.flatten(0, 1), (hp, wp)).flatten(2).transpose(1, 2)
+        else:
+            cost_p = F.adaptive_avg_pool2d(cost.flatten(0, 1), (hp, wp)).flatten(2).transpose(1, 2)
         flag = sweep_mask.flatten()[:, None, None].float().expand(-1, hp * wp, 1)
         tok = tok + self.sweep_embed(torch.cat([cost_p, flag], -1)).view(b, v, hp * wp, -1)
 
@@ -581,8 +584,8 @@ class MAGP(nn.Module):
         K_pred[..., 2, 2] = 1
 
         up = lambda z: F.interpolate(z, size=(H, W), mode="bilinear", align_corners=False)  # noqa: E731
-        sw_logd = up(sweep_logd.flatten(0, 1))
-        sw_conf = up(sweep_conf.flatten(0, 1))
+        sw_logd = up(sweep_logd.flatten(0, 1)) if cost is not None else sweep_logd.flatten(0, 1)
+        sw_conf = up(sweep_conf.flatten(0, 1)) if cost is not None else sweep_conf.flatten(0, 1)
         hd = has_depth.flatten()[:, None, None, None]
         sw = sweep_mask.flatten()[:, None, None, None]
         prior_log = torch.where(hd, logd_fill, torch.where(sw, sw_logd, torch.zeros_like(logd_fill)))
