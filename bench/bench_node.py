@@ -201,7 +201,10 @@ class Receiver:
         return len(pubs) > 0
 
     def close(self):
-        self.executor.shutdown(timeout_sec=1.0)
+        # the spin thread must be out of rcl before the node goes: destroying a node that a
+        # thread still waits on can abort the process at exit (seen once in CI: SIGABRT)
+        self.executor.shutdown(timeout_sec=5.0)
+        self.thread.join(timeout=5.0)
         self.node.destroy_node()
         self.rclpy.try_shutdown()
 

@@ -131,7 +131,9 @@ def test_camera_going_silent_and_coming_back(rig, scene):
     assert rig.stamps_out('/magp/points', silent) == []
     diags = [d for t, _, _, d in rig.diagnostics if t > t_silent]
     assert diags and float(diags[-1]['input rate /wrist/image_raw (Hz)']) == 0.0
-    assert float(diags[-1]['input rate /head/image_raw (Hz)']) > 5
+    # the rate of a report while the head streamed at 10 Hz (the last one may fall in the
+    # half second of silence after the stream, and its window then holds half the frames)
+    assert max(float(d['input rate /head/image_raw (Hz)']) for d in diags) > 5
     rig.stream_until_outputs(3)
 
 

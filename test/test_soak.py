@@ -30,6 +30,7 @@ def soak(magp_executable, ros_env, tmp_path_factory):
     res = json.loads(out.read_text())
     res['stdout'] = run.stdout
     res['returncode'] = run.returncode
+    res['stderr'] = run.stderr
     return res
 
 
@@ -72,4 +73,5 @@ def test_every_frame_is_accounted_for(soak):
 
 def test_node_exits_cleanly_and_soak_passes(soak):
     assert soak['details']['node_exit_code'] == 0, soak['details']['node_log_tail']
-    assert soak['passed'] and soak['returncode'] == 0, (soak['checks'], soak['stdout'][-3000:])
+    assert soak['passed'] and soak['returncode'] == 0, (soak['checks'], soak['stdout'][-3000:],
+                                                        soak['stderr'][-3000:])
