@@ -188,12 +188,23 @@ class Reconstructor:
         self.cfg = cfg
         self.resolution = int(resolution or meta.get("resolution", DEFAULT_RESOLUTION))
         self.bf16 = bool(bf16) if bf16 is not None else (self.device.type == "cpu" and cpu_has_bf16())
+        if self.bf16:
+            self._cast_weights_bf16()
         self.triangulate = bool(triangulate)
         self.relpose = bool(relpose)
         w, h = self.model_size(4 / 3)
         self.input_size = (w, h)
         self.token_dim = cfg.dim + 4          # learned features + (x, y, z, depth) in metres
         self.tokens_per_view = 1 + (w // cfg.patch) * (h // cfg.patch)
+
+    def _cast_weights_bf16(self):
+        """Store the Linear and Conv2d weights that run under bf16 autocast in bf16, so autocast
+        does not cast them again on every call (~200 copies a forward); the layers kept in fp32
+        (camera head, the DPT head's output layer) stay fp32. Same values, same outputs."""
+        keep = {id(m) for m in self.model.camera_head.modules()} | {id(self.model.dpt_head.out[-1])}
+        for m in self.model.modules():
+            if isinstance(m, (torch.nn.Linear, torch.nn.Conv2d)) and id(m) not in keep:
+                m.to(torch.bfloat16)
 
     def model_size(self, aspect):
         """(W, H) the network runs at for an image of width/height `aspect`."""
@@ -286,20 +297,28 @@ class Reconstructor:
         s = float(out["scale"][0])
         # where depth was given, the network's correction to the prior is upsampled and applied
         # to the full-resolution prior, so the output keeps the detail of every measurement
-        for i, pr in enumerate(priors):
-            if pr is not None:
-                logd[i] = logd[i] - torch.log(torch.from_numpy(Pm[i]).clamp(min=1e-6) / s)
-        logd_full = F.interpolate(logd[:, None], size=(h0, w0), mode="bilinear", align_corners=False)[:, 0]
-        for i, pr in enumerate(priors):
-            if pr is not None:
-                logd_full[i] = logd_full[i] + torch.log(torch.from_numpy(pr).clamp(min=1e-6) / s)
-        depth_out = (torch.exp(logd_full) * s).cpu().numpy().astype(np.float32)
+        # (views whose given depth is valid everywhere are that depth: nothing to compute)
+        dense = [d is not None and bool(np.isfinite(d).all()) for d in D_in]
+        rest = [i for i in range(v) if not dense[i]]
+        depth_out = np.empty((v, h0, w0), np.float32)
+        for i in range(v):
+            if dense[i]:
+                depth_out[i] = D_in[i]
+        if rest:
+            lg = logd[rest]
+            for k, i in enumerate(rest):
+                if priors[i] is not None:
+                    lg[k] = lg[k] - torch.log(torch.from_numpy(Pm[i]).clamp(min=1e-6) / s)
+            lg = F.interpolate(lg[:, None], size=(h0, w0), mode="bilinear", align_corners=False)[:, 0]
+            for k, i in enumerate(rest):
+                if priors[i] is not None:
+                    lg[k] = lg[k] + torch.log(torch.from_numpy(priors[i]).clamp(min=1e-6) / s)
+            depth_out[rest] = (torch.exp(lg) * s).cpu().numpy()
         conf = F.interpolate(out["conf"].float()[0][:, None], size=(h0, w0), mode="bilinear", align_corners=False)[:, 0]
         conf = conf.cpu().numpy().astype(np.float32)
-        for i, d in enumerate(D_in):
-            if d is not None:
-                ok = np.isfinite(d)
-                depth_out[i][ok] = d[ok]
+        for i in rest:
+            if D_in[i] is not None:
+                np.copyto(depth_out[i], D_in[i], where=np.isfinite(D_in[i]))
 
         K_pred = out["K"].float()[0].cpu().numpy().astype(np.float64)
         K_out = np.stack([K_in[i] if K_in[i] is not None else scale_intrinsics(K_pred[i], 1 / sx, 1 / sy) for i in range(v)])
