@@ -353,6 +353,8 @@ class Reconstructor:
         prediction stays otherwise. A translation known only in direction keeps the network's
         length. Views without K take the focal length the estimate found. Updates K_out and
         T_out in place; returns {view: supporting matches}."""
+        import cv2
+
         from magp_ros import relpose
 
         done = {}
@@ -363,8 +365,11 @@ class Reconstructor:
             for k in (ref, i):
                 if k not in feats:
                     feats[k] = relpose.features(images[k])
-            r = relpose.relative_pose(images[ref], images[i], D[ref], D[i], K_in[ref], K_in[i],
-                                      feats=(feats[ref], feats[i]))
+            try:
+                r = relpose.relative_pose(images[ref], images[i], D[ref], D[i], K_in[ref], K_in[i],
+                                          feats=(feats[ref], feats[i]))
+            except (cv2.error, np.linalg.LinAlgError, ValueError):
+                r = None     # an estimator failed on degenerate matches: keep the camera head's
             if r is None or not r["reliable"]:
                 continue
             t = r["t"]

@@ -209,12 +209,15 @@ def _sampson(F, a, b):
 def _E_pose(a, b, K0, K1, method=cv2.USAC_MAGSAC, thr=1.0):
     n0 = cv2.undistortPoints(a.reshape(-1, 1, 2), K0, None).reshape(-1, 2)
     n1 = cv2.undistortPoints(b.reshape(-1, 1, 2), K1, None).reshape(-1, 2)
-    E, mask = cv2.findEssentialMat(n0, n1, np.eye(3), method=method, prob=0.999,
-                                   threshold=thr / np.sqrt(K0[0, 0] * K1[0, 0]))
-    if E is None:
+    try:   # USAC asserts on degenerate samples (e.g. matches on one line) instead of failing
+        E, mask = cv2.findEssentialMat(n0, n1, np.eye(3), method=method, prob=0.999,
+                                       threshold=thr / np.sqrt(K0[0, 0] * K1[0, 0]))
+        if E is None or mask is None:
+            return None
+        mask = mask.ravel().astype(np.uint8)
+        _, R, t, _ = cv2.recoverPose(E[:3], n0, n1, np.eye(3), mask=mask * 255)
+    except cv2.error:
         return None
-    mask = mask.ravel().astype(np.uint8)
-    _, R, t, _ = cv2.recoverPose(E[:3], n0, n1, np.eye(3), mask=mask * 255)
     return R, t.ravel(), mask.astype(bool)
 
 
@@ -243,8 +246,11 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
             continue
         f, peak = manhattan_focal(g)
         lp[v], wp[v] = (np.log(f), 0.3) if (f is not None and peak > 1.0) else ((lo[v] + hi[v]) / 2, 0.05)
-    F, fm = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, 1.0, 0.999, 10000)
-    if F is None or F.shape[0] != 3:
+    try:
+        F, fm = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, 1.0, 0.999, 10000)
+    except cv2.error:    # degenerate matches: USAC asserts rather than failing
+        return None
+    if F is None or F.shape[0] != 3 or fm is None:
         return None
     fm = fm.ravel().astype(bool)
     a, b = p0[fm], p1[fm]

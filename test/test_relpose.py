@@ -77,3 +77,16 @@ def test_reconstructor_poses_views_without_extrinsics():
         assert np.allclose(o["cam_to_world"][0], np.eye(4))                   # view 0 is the frame
     assert np.median(e_on) < 5.0, e_on
     assert np.median(e_off) > 20.0, e_off              # what the fallback alone would give
+
+
+def test_degenerate_matches_do_not_raise():
+    """OpenCV's USAC asserts (cv2.error) instead of failing on some match sets: this shelf
+    scene's 425 image-only matches made findFundamentalMat raise, which crashed a token run.
+    The estimate is then missing, and the Reconstructor keeps the camera head's pose."""
+    from magp_ros.synth import sample_views
+
+    s = sample_views(2_000_000_014, 2, 192, 144, "shelf")
+    r = relpose.relative_pose(s["rgb"][0], s["rgb"][1])
+    assert r is None or isinstance(r["reliable"], bool)
+    out = Reconstructor(num_threads=1)(list(s["rgb"]))
+    assert np.isfinite(out["cam_to_world"]).all()
