@@ -22,21 +22,18 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from magp_ros import triangulate
+from magp_ros.fill import nn_fill
+
 MIN_INLIERS_DEPTH = 12   # 3D inliers; failures have <= 5
 MIN_INLIERS_IMAGE = 10   # epipolar inliers; even weakly supported estimates beat the network's
 RATIO = 0.85
 
 
-def features(rgb, nfeatures=4000):
-    """uint8 RGB or grey -> (keypoints (N,2) float64, RootSIFT (N,128) float32). A low
-    contrast threshold and 5 octave layers: the synthetic and indoor scenes are weakly textured."""
-    grey = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-    sift = cv2.SIFT_create(nfeatures=nfeatures, nOctaveLayers=5, contrastThreshold=0.002)
-    kp, d = sift.detectAndCompute(grey, None)
-    if d is None:
-        return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
-    d = np.sqrt(d / (np.abs(d).sum(1, keepdims=True) + 1e-7)).astype(np.float32)
-    return np.array([k.pt for k in kp], np.float64).reshape(-1, 2), d
+def features(rgb):
+    """uint8 RGB or grey -> (keypoints (N,2), RootSIFT (N,128)) at full resolution, with 5
+    octave layers (more matches across wide baselines than 3)."""
+    return triangulate.features(rgb, nfeatures=4000, layers=5, max_side=None)
 
 
 def match(d0, d1, ratio=RATIO):
@@ -287,15 +284,9 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
                 reliable=int(len(a)) >= MIN_INLIERS_IMAGE)
 
 
-def _nn_fill(D):
+def _nearest_filled(D):
     ok = np.isfinite(D) & (D > 0)
-    if ok.all() or not ok.any():
-        return D
-    _, lab = cv2.distanceTransformWithLabels((~ok).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    table = np.zeros(lab.max() + 1, np.float32)
-    ys, xs = np.nonzero(ok)
-    table[lab[ys, xs]] = D[ys, xs]
-    return table[lab]
+    return nn_fill(D, ok)[0] if ok.any() and not ok.all() else D
 
 
 def relative_pose(rgb0, rgb1, depth0=None, depth1=None, K0=None, K1=None, feats=None):
@@ -309,7 +300,7 @@ def relative_pose(rgb0, rgb1, depth0=None, depth1=None, K0=None, K1=None, feats=
     if depth0 is not None and depth1 is not None:
         D0, D1 = (np.asarray(x, np.float32) for x in (depth0, depth1))
         if np.mean(np.isfinite(D0) & (D0 > 0)) < 0.3:        # sparse: nearest measurement
-            D0, D1 = _nn_fill(D0), _nn_fill(D1)
+            D0, D1 = (_nearest_filled(D) for D in (D0, D1))
         out = pose_from_depth(p0, p1, D0, D1, shapes, K0, K1)
         if out is not None:
             return out

@@ -29,19 +29,17 @@ N_FEATURES = 8000       # many weak features: the low-contrast floors and walls 
 CONTRAST = 0.002        # (0.02 -> 0.002 took image+camera delta<1.25 from 0.54 to 0.67)
 
 
-def _detector():
-    return cv2.SIFT_create(nfeatures=N_FEATURES, contrastThreshold=CONTRAST)
-
-
-def features(rgb):
-    """uint8 RGB (H,W,3) -> (keypoints (N,2) float64 in input pixels, RootSIFT descriptors
-    (N,128) float32). Empty arrays when the image has no texture."""
+def features(rgb, nfeatures=N_FEATURES, layers=3, max_side=MAX_SIDE):
+    """uint8 RGB (H,W,3) or grey -> (keypoints (N,2) float64 in input pixels, RootSIFT
+    descriptors (N,128) float32), found on the image downscaled to `max_side` (None: as it is).
+    Empty arrays when the image has no texture."""
     h, w = rgb.shape[:2]
-    f = min(1.0, MAX_SIDE / max(h, w))
-    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    f = min(1.0, max_side / max(h, w)) if max_side else 1.0
+    grey = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     if f < 1.0:
         grey = cv2.resize(grey, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
-    kp, desc = _detector().detectAndCompute(grey, None)
+    sift = cv2.SIFT_create(nfeatures=nfeatures, nOctaveLayers=layers, contrastThreshold=CONTRAST)
+    kp, desc = sift.detectAndCompute(grey, None)
     if desc is None or len(kp) == 0:
         return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
     pts = np.array([k.pt for k in kp], np.float64)
