@@ -558,14 +558,12 @@ class MAGP(nn.Module):
         if (sweep_mask & ~has_depth).any():
             with torch.autocast(dev.type, enabled=False):     # geometry stays fp32 under bf16
                 cost, sweep_logd, sweep_conf, reliable = self.plane_sweep(images, K, T_rel, sweep_mask)
-        else:  # nothing to triangulate, or every posed view has depth: zero cost
+            cost_p = F.adaptive_avg_pool2d(cost.flatten(0, 1), (hp, wp)).flatten(2).transpose(1, 2)
+        else:  # nothing to triangulate, or every posed view has depth: zeros, at the sizes used
             cost = None
-        if cost is None:   # zeros at the resolutions they are used at, not pooled or upsampled
             cost_p = images.new_zeros(b * v, hp * wp, cfg.sweep_planes)
             sweep_logd = sweep_conf = images.new_zeros(b, v, 1, H, W)
             reliable = torch.zeros_like(sweep_logd, dtype=torch.bool)
-        else:
-            cost_p = F.adaptive_avg_pool2d(cost.flatten(0, 1), (hp, wp)).flatten(2).transpose(1, 2)
         flag = sweep_mask.flatten()[:, None, None].float().expand(-1, hp * wp, 1)
         tok = tok + self.sweep_embed(torch.cat([cost_p, flag], -1)).view(b, v, hp * wp, -1)
 
