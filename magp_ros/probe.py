@@ -196,7 +196,8 @@ def save_head(head, path, meta):
 
 
 def load_head(path=None):
-    """-> (ProbeHead in eval mode, metadata dict) from a probe safetensors file."""
+    """-> (ProbeHead in eval mode, metadata dict) from a probe safetensors file. Tensors that do
+    not fit the head its config describes raise `magp_ros.weights.WeightsError` naming them."""
     from safetensors import safe_open
 
     path = path or DEFAULT_PROBE_WEIGHTS
@@ -208,7 +209,10 @@ def load_head(path=None):
         state = {k: f.get_tensor(k) for k in f.keys()}
     if 'config' not in md:
         raise ValueError(f'{path}: no head config in the safetensors metadata; not a probe head file')
+    from magp_ros.weights import check_state
+
     head = ProbeHead(**json.loads(md['config']))
+    check_state(state, {k: (tuple(v.shape), v.dtype) for k, v in head.state_dict().items()}, path)
     head.load_state_dict(state)
     meta = {k: json.loads(v) for k, v in md.items() if k != 'config'}
     return head.eval(), meta

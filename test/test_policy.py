@@ -154,6 +154,20 @@ def test_probe_head_runs_any_view_count_and_round_trips(tmp_path):
     assert torch.equal(loaded(tokens, clicks, (3, 4))['centre'], head(tokens, clicks, (3, 4))['centre'])
     with pytest.raises(ValueError, match='patch grid'):
         head(torch.randn(2, 2, 14, 20), clicks, (3, 4))
+    # a file whose tensors do not fit its config: the error names the tensor
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+    from magp_ros.weights import WeightsError
+
+    state = load_file(str(path))
+    name = next(iter(state))
+    state[name] = torch.zeros(*state[name].shape, 2)
+    with safe_open(str(path), framework='pt') as f:
+        md = f.metadata()
+    bad = tmp_path / 'bad.safetensors'
+    save_file(state, str(bad), metadata=md)
+    with pytest.raises(WeightsError, match=name):
+        load_head(str(bad))
 
 
 def test_probe_questions_click_on_their_objects_and_frames_agree():
