@@ -223,21 +223,31 @@ def _median(xs):
     return float(np.median(xs)) if xs else None
 
 
+def graph_env(domain, shm):
+    """The environment of a benchmark's ROS graph (private domain, Fast DDS on loopback, the
+    shared-memory profile or Fast DDS's defaults), for its child processes; this process's
+    own rclpy gets the same settings."""
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain), RMW_IMPLEMENTATION='rmw_fastrtps_cpp',
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    keys = ['ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION', 'ROS_AUTOMATIC_DISCOVERY_RANGE']
+    if shm:
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = os.path.join(ROOT, 'config', 'fastdds_shm.xml')
+        keys.append('FASTRTPS_DEFAULT_PROFILES_FILE')
+    else:   # really the defaults, even where the shell exported a profile
+        env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+        os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+    os.environ.update({k: env[k] for k in keys})
+    return env
+
+
 def bench(args):
     import numpy as np
     import psutil
 
     domain, lock = claim_domain()
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(domain), RMW_IMPLEMENTATION='rmw_fastrtps_cpp',
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
-    env.pop('ROS_LOCALHOST_ONLY', None)
-    if args.shm:
-        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = os.path.join(ROOT, 'config', 'fastdds_shm.xml')
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION',
-                                           'ROS_AUTOMATIC_DISCOVERY_RANGE')})
-    if args.shm:
-        os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = env['FASTRTPS_DEFAULT_PROFILES_FILE']
+    env = graph_env(domain, args.shm)
     load_before = bu.other_load(1.0)
 
     tmp = tempfile.mkdtemp(prefix='magp_bench_node_')

@@ -37,7 +37,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 import _benchutil as bu  # noqa: E402
-from bench_node import Receiver, claim_domain, node_command, stop_run  # noqa: E402
+from bench_node import Receiver, claim_domain, graph_env, node_command, stop_run  # noqa: E402
 
 RIG = os.path.join(ROOT, 'test', 'test_node_rig.py')
 CAMERAS = ['cam0', 'cam1']
@@ -106,18 +106,7 @@ def soak(args):
     import psutil
 
     domain, lock = claim_domain()
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(domain), RMW_IMPLEMENTATION='rmw_fastrtps_cpp',
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
-    env.pop('ROS_LOCALHOST_ONLY', None)
-    keys = ['ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION', 'ROS_AUTOMATIC_DISCOVERY_RANGE']
-    if args.shm:
-        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = os.path.join(ROOT, 'config', 'fastdds_shm.xml')
-        keys.append('FASTRTPS_DEFAULT_PROFILES_FILE')
-    else:
-        env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
-        os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
-    os.environ.update({k: env[k] for k in keys})
+    env = graph_env(domain, args.shm)
     load_before = bu.other_load(1.0)
     tmp = tempfile.mkdtemp(prefix='magp_soak_')
     params = write_params(os.path.join(tmp, 'params.yaml'), args.size)
