@@ -6,7 +6,11 @@ wrist rigs, where fronto-parallel windows foreshorten. Local features survive th
 changes, and with the cameras given the search is one-dimensional: SIFT keypoints are matched
 only within a band around their epipolar line (mutual best, ratio test), then triangulated.
 Posed depth views add evidence too: their depth, carried into the view through the given poses.
-Samples that disagree with their image neighbours are dropped (`neighbour_consistent`).
+Across wide baselines most descriptor matches inside the band are wrong (repeated texture lies
+on the same epipolar line), so each triangulated match must also look the same in both images
+(`photo_consistent`): a patch around it, warped through the plane at its depth, correlates with
+the other view for some surface orientation. Samples that disagree with their image neighbours
+are dropped too (`neighbour_consistent`).
 
 The Reconstructor hands the result to the network as that view's sparse depth, the input it
 completes best (the prior of `magp_ros.fill` plus the learned correction). Nothing here is
@@ -24,6 +28,9 @@ RATIO = 0.8             # Lowe's ratio test among the candidates inside the band
 MIN_PARALLAX_DEG = 0.5  # smaller ray angles give depths too uncertain to use
 TRANSFER_POINTS = 4000  # depth pixels carried from a depth view into a view without depth
 MIN_POINTS = 8          # fewer samples than this are no evidence of the view's scale
+PATCH_R = 7             # photometric check: (2r+1)^2 patch at MAX_SIDE
+MIN_ZNCC = 0.8          # (held-out scenes 0-39, wide-baseline rigs: wrong matches kept 1068 -> 135,
+                        #  right ones 7093 -> 6561)
 
 N_FEATURES = 8000       # many weak features: the low-contrast floors and walls need samples too
 CONTRAST = 0.002        # (0.02 -> 0.002 took image+camera delta<1.25 from 0.54 to 0.67)
@@ -116,6 +123,97 @@ def triangulate(p0, p1, K0, K1, T0, T1):
     return np.nan_to_num(s0, nan=-1.0), np.nan_to_num(s1, nan=-1.0), ang
 
 
+def _bilinear(img, x, y):
+    """img (H,W) float32 sampled at float arrays x, y of one shape; NaN outside."""
+    shape, n, width = x.shape, x.size, 4096          # remap maps must stay under 32767 rows
+    pad = (-n) % width
+    mx = np.r_[x.ravel(), np.full(pad, -10.0)].astype(np.float32).reshape(-1, width)
+    my = np.r_[y.ravel(), np.full(pad, -10.0)].astype(np.float32).reshape(-1, width)
+    out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    return out.ravel()[:n].reshape(shape)
+
+
+def _plane_normals(X, R):
+    """(M,N,3) surface orientations to try at camera-frame points X (M,3), all facing the
+    camera: the ray itself, tilts of 30/55/75 degrees around it, and the world axes (rooms and
+    furniture are mostly axis-aligned; R is the camera-to-world rotation)."""
+    m = len(X)
+    ray = X / np.linalg.norm(X, axis=1, keepdims=True)
+    a = np.where(np.abs(ray[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    e1 = np.cross(ray, a)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(ray, e1)
+    out = [-ray]
+    for tilt, n_az in ((30, 8), (55, 8), (75, 12)):
+        t = np.radians(tilt)
+        for az in np.linspace(0, 2 * np.pi, n_az, endpoint=False):
+            out.append(-np.cos(t) * ray + np.sin(t) * (np.cos(az) * e1 + np.sin(az) * e2))
+    for axis in R:                                  # rows of R: world axes in camera coordinates
+        n = np.broadcast_to(axis, (m, 3))
+        out.append(np.where((n * ray).sum(1, keepdims=True) < 0, n, -n))
+    return np.stack(out, 1)
+
+
+def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
+    """Best ZNCC (M,) over surface orientations between the (2r+1)^2 patch of view i around
+    each pixel uv (M,2) and view j's image through the plane at depth z with that orientation
+    (the plane's homography). grey_*: float32 (H,W). -1 where a patch leaves an image.
+    Fronto-parallel planes are tried first; only the patches they fail are tried at every
+    orientation (most matches of a narrow baseline pass the first)."""
+    m = len(z)
+    best = np.full(m, -1.0)
+    if m == 0:
+        return best
+    Ki_inv = np.linalg.inv(K_i)
+    X = (np.c_[uv, np.ones(m)] @ Ki_inv.T) * z[:, None]                      # (M,3) camera i
+    T = np.linalg.inv(T_j) @ T_i
+    R, t = T[:3, :3], T[:3, 3]
+    g = np.arange(-r, r + 1, dtype=np.float64)
+    off = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    px = uv[:, None, :] + off[None]                                         # (M,P,2)
+    ph = np.concatenate([px, np.ones(px.shape[:2] + (1,))], -1)             # homogeneous
+    pi = _bilinear(grey_i, px[..., 0], px[..., 1])                          # (M,P)
+    a = pi - pi.mean(1, keepdims=True)
+    na = np.sqrt((a * a).sum(1))
+    normals = _plane_normals(X, T_i[:3, :3])                                # (M,N,3)
+    todo = np.arange(m)
+    for n in (normals[:, :1], normals[:, 1:]):
+        if len(todo) == 0:
+            break
+        n, Xs = n[todo], X[todo]
+        d = np.einsum("mnk,mk->mn", n, Xs)                                  # plane n.Y = d
+        # homography of the plane from view i to view j: K_j (R + t n^T / d) K_i^-1
+        H = K_j @ (R[None, None] + t[None, None, :, None] * (n / d[..., None])[:, :, None, :]) @ Ki_inv
+        q = np.einsum("mnab,mpb->mnpa", H.astype(np.float32), ph[todo].astype(np.float32))
+        front = np.einsum("mnk,mpk->mnp", n, ph[todo] @ Ki_inv.T) * d[:, :, None] > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            qx, qy = q[..., 0] / q[..., 2], q[..., 1] / q[..., 2]
+        bad = ~(front & (q[..., 2] > 0) & np.isfinite(qx) & np.isfinite(qy))
+        pj = _bilinear(grey_j, np.where(bad, -10.0, qx), np.where(bad, -10.0, qy))
+        b = pj - pj.mean(2, keepdims=True)
+        with np.errstate(invalid="ignore"):
+            zncc = (a[todo, None] * b).sum(2) / (na[todo, None] * np.sqrt((b * b).sum(2)) + 1e-6)
+        best[todo] = np.maximum(best[todo], np.nan_to_num(zncc, nan=-1.0).max(1))
+        todo = todo[best[todo] < MIN_ZNCC]
+    return best
+
+
+def _grey(rgb):
+    """float32 grey image at the features' scale (long side <= MAX_SIDE) and that scale."""
+    h, w = rgb.shape[:2]
+    f = min(1.0, MAX_SIDE / max(h, w))
+    g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+    if f < 1.0:
+        g = cv2.resize(g, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
+    return g.astype(np.float32), f
+
+
+def _scaled_K(K, f):
+    S = np.diag([f, f, 1.0])
+    S[:2, 2] = 0.5 * f - 0.5                    # pixel centres, as cv2.resize maps them
+    return S @ K
+
+
 def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, n=TRANSFER_POINTS, seed=0):
     """View j's measured depth carried into view i -> (pixels (M,2), depth in view i (M,)).
     A subsample of j's valid pixels, kept where they land in view i in front of it."""
@@ -142,7 +240,7 @@ def metric_evidence(images, K, T, depth, views):
     (M,)) triangulated against every other posed view, plus depth carried in from posed depth
     views. K, T, depth: per-view lists with None where not given."""
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
-    feats = {}
+    feats, greys = {}, {}
     out = {}
     for i in views:
         uv_all, z_all = [], []
@@ -161,6 +259,13 @@ def metric_evidence(images, K, T, depth, views):
                 p0, p1 = feats[i][0][i0], feats[j][0][i1]
                 z0, z1, ang = triangulate(p0, p1, K[i], K[j], T[i], T[j])
                 ok = (z0 > 0) & (z1 > 0) & (ang >= MIN_PARALLAX_DEG)
+                p0, z0 = p0[ok], z0[ok]
+                for k in (i, j):
+                    if k not in greys:
+                        greys[k] = _grey(images[k])
+                (gi, fi), (gj, fj) = greys[i], greys[j]
+                ok = photo_consistent(gi, gj, (p0 + 0.5) * fi - 0.5, z0, _scaled_K(K[i], fi), _scaled_K(K[j], fj),
+                                      T[i], T[j]) >= MIN_ZNCC
                 uv_all.append(p0[ok])
                 z_all.append(z0[ok])
             if depth[j] is not None:
