@@ -162,7 +162,9 @@ def rig_depth(images, K, T, D):
 class Reconstructor:
     """MAGP inference on numpy arrays. `weights`: path, None (shipped) or 'random' (untrained,
     for development only). `triangulate`: give views that have a camera but no depth the
-    depth triangulated from the rig (`rig_depth`); False leaves them to the network alone.
+    depth triangulated from the rig (`rig_depth`), and views posed by matching the depth
+    triangulated with those poses (a second network pass; from images alone that depth has
+    the network's scale); False leaves them to the network alone.
     `relpose`: give views without extrinsics the pose found from matched features
     (`magp_ros.relpose`) where it is well supported; False keeps the camera head's.
     `bf16`: autocast the network to bfloat16 (None: where the CPU has native bf16; the plane
@@ -254,10 +256,52 @@ class Reconstructor:
         images, K_in, T_in, D_in, (h0, w0) = self._check(images, K, cam_to_world, depth)
         v = len(images)
         given_depth = np.array([d is not None for d in D_in])
+        k_mask = np.array([k is not None for k in K_in])
+        p_mask = np.array([t is not None for t in T_in])
         rig_points = {}
         if self.triangulate:
             rig_points = rig_depth(images, K_in, T_in, D_in)
             D_in = [rig_points[i][0] if i in rig_points else D_in[i] for i in range(v)]
+        net = self._infer(images, K_in, T_in, D_in, (h0, w0))
+        K_out, T_out, ref = net["K"], net["cam_to_world"], net["ref"]
+        matched = self._poses_from_matches(images, K_in, T_in, D_in, K_out, T_out, ref) if self.relpose else {}
+        if self.triangulate and matched:
+            # views posed by matching can be triangulated like a given rig (in the unit of the
+            # matched translations): their depth from those poses, then the network once more
+            # with it; poses and intrinsics stay the ones the depth was triangulated with
+            extra = {i: r for i, r in rig_depth(images, list(K_out), list(T_out), D_in).items() if i not in rig_points}
+            if extra:
+                rig_points.update(extra)
+                D_in = [extra[i][0] if i in extra else D_in[i] for i in range(v)]
+                mode = net["scale_mode"]        # the evidence the inputs carried, not the pass's
+                net = self._infer(images, K_in, T_in, D_in, (h0, w0))
+                net["K"], net["cam_to_world"], net["scale_mode"] = K_out, T_out, mode
+        depth_out = net["depth"]
+
+        if points:
+            points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)]).astype(np.float32, copy=False)
+        else:
+            points = None
+        tokens = self._geometry_tokens(net["tokens"], depth_out, K_out, T_out)
+        return check_finite({
+            "depth": depth_out,
+            "confidence": net["conf"],
+            "K": K_out,
+            "cam_to_world": T_out,
+            "points": points,
+            "tokens": tokens,
+            "scale": net["scale"],
+            "scale_mode": net["scale_mode"],
+            "rig_points": {i: int(n) for i, (_, n) in rig_points.items()},
+            "pose_matches": matched,
+            "given": {"K": k_mask, "pose": p_mask, "depth": given_depth},
+        })
+
+    def _infer(self, images, K_in, T_in, D_in, size):
+        """One network pass at the model's resolution, brought back to the input resolution:
+        depth, confidence, K and cam_to_world (given ones kept), tokens, scale."""
+        h0, w0 = size
+        v = len(images)
         w, h = self.model_size(w0 / h0)
         sx, sy = w / w0, h / h0
         import cv2
@@ -325,26 +369,8 @@ class Reconstructor:
         T_pred = out["cam_to_ref"].float()[0].cpu().numpy().astype(np.float64)
         T_pred[ref] = np.eye(4)     # the reference view defines the frame
         T_out = np.stack([T_in[i] if T_in[i] is not None else T_ref @ T_pred[i] for i in range(v)])
-        matched = self._poses_from_matches(images, K_in, T_in, D_in, K_out, T_out, ref) if self.relpose else {}
-
-        if points:
-            points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)]).astype(np.float32, copy=False)
-        else:
-            points = None
-        tokens = self._geometry_tokens(out["tokens"].float()[0].cpu().numpy(), depth_out, K_out, T_out)
-        return check_finite({
-            "depth": depth_out,
-            "confidence": conf,
-            "K": K_out,
-            "cam_to_world": T_out,
-            "points": points,
-            "tokens": tokens,
-            "scale": s,
-            "scale_mode": int(out["scale_mode"][0]),
-            "rig_points": {i: int(n) for i, (_, n) in rig_points.items()},
-            "pose_matches": matched,
-            "given": {"K": k_mask, "pose": p_mask, "depth": given_depth},
-        })
+        return {"depth": depth_out, "conf": conf, "K": K_out, "cam_to_world": T_out, "ref": ref,
+                "tokens": out["tokens"].float()[0].cpu().numpy(), "scale": s, "scale_mode": int(out["scale_mode"][0])}
 
     @staticmethod
     def _poses_from_matches(images, K_in, T_in, D, K_out, T_out, ref):
