@@ -39,6 +39,9 @@ class TrainConfig:
     p_drop_camera: float = 0.5
     p_drop_pose_only: float = 0.25     # of the views that keep their camera: intrinsics only
     p_drop_depth: float = 0.5
+    # a posed view left without depth, when another view is posed, gets 'features' depth (what
+    # the Reconstructor's rig triangulation hands the network at inference) with this probability
+    p_rig_features: float = 0.0
     depth_modes: list = field(default_factory=lambda: ["realistic", "sparse", "scanlines", "dense"])
     msea_alpha: list = field(default_factory=lambda: [0.25, 4.0])  # log-uniform range
     w_metric: float = 1.0
@@ -68,7 +71,35 @@ def flexible_conditioning(sample, rng, cfg: TrainConfig):
             d = simulate_depth_sensor(sample["depth"][i], sample["rgb"][i], rng, mode,
                                       normal=sample["normal"][i], K=sample["K"][i])
             d_in[i] = np.nan_to_num(d, nan=0.0)
+    posed = np.flatnonzero(pose_mask)
+    for i in posed:
+        if len(posed) >= 2 and not d_in[i].any() and rng.random() < cfg.p_rig_features:
+            region = seen_by_others(sample, i, [j for j in posed if j != i])
+            d = simulate_depth_sensor(sample["depth"][i], sample["rgb"][i], rng, "features", region=region)
+            d_in[i] = np.nan_to_num(d, nan=0.0)
     return k_mask, pose_mask, d_in
+
+
+def seen_by_others(sample, i, others, rel_tol=0.03):
+    """bool (H,W): pixels of view i that one of the views `others` sees (gt depth agrees)."""
+    z = sample["depth"][i].astype(np.float64)
+    h, w = z.shape
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    X = (np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3) @ np.linalg.inv(sample["K"][i]).T) * z.reshape(-1, 1)
+    Ti = sample["cam_to_world"][i]
+    Xw = X @ Ti[:3, :3].T + Ti[:3, 3]
+    seen = np.zeros(h * w, bool)
+    for j in others:
+        Tj = sample["cam_to_world"][j]
+        c = (Xw - Tj[:3, 3]) @ Tj[:3, :3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = c @ np.asarray(sample["K"][j], np.float64).T
+            uj, vj = np.round(p[:, 0] / p[:, 2]), np.round(p[:, 1] / p[:, 2])
+        ok = (c[:, 2] > 0) & (uj >= 0) & (uj < w) & (vj >= 0) & (vj < h)
+        zj = np.zeros(h * w)
+        zj[ok] = sample["depth"][j][vj[ok].astype(int), uj[ok].astype(int)]
+        seen |= ok & (np.abs(c[:, 2] - zj) <= rel_tol * np.maximum(zj, 1e-9))
+    return seen.reshape(h, w) & (z > 0)
 
 
 def make_batch(seed, cfg: TrainConfig):

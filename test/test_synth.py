@@ -231,6 +231,43 @@ def test_sparse_density():
     assert 0.007 < min(fr) and max(fr) < 0.06 and np.std(fr) > 0.003
 
 
+def test_features_mode_is_what_rig_triangulation_gives():
+    """'features': a few hundred samples, only inside the region another camera sees, on
+    textured pixels, mostly within a few % of the truth with some gross outliers."""
+    from magp_ros.train import seen_by_others
+
+    s = sample_views(7, 2, 128, 96, 'shelf')
+    region = seen_by_others(s, 0, [1])
+    assert 0.05 < region.mean() < 1.0
+    grad = np.hypot(*np.gradient(s['rgb'][0].astype(float).mean(-1)))
+    counts = []
+    for seed in range(10):
+        out = simulate_depth_sensor(s['depth'][0], s['rgb'][0], np.random.default_rng(seed), 'features',
+                                    region=region)
+        ok = np.isfinite(out)
+        counts.append(ok.sum())
+        assert region[ok].all()
+        assert np.median(grad[ok]) > 2 * np.median(grad[region])
+        rel = np.abs(np.log(out[ok] / s['depth'][0][ok]))
+        assert np.median(rel) < 0.03 and np.mean(rel > 0.2) < 0.2
+    assert 20 <= min(counts) and max(counts) <= 400 and np.std(counts) > 20
+
+
+def test_seen_by_others_matches_projection():
+    """The training region of 'features' depth: a stereo pair sees most of each other, and
+    every pixel it marks lands on the other view's surface."""
+    from magp_ros.train import seen_by_others
+
+    s = sample_views(3, 2, W, H)
+    m = seen_by_others(s, 0, [1])
+    P = _backproject(s['depth'][0], s['K'][0], s['cam_to_world'][0])
+    u, v, z = _project(P[m], s['K'][1], s['cam_to_world'][1])
+    ui, vi = np.round(u).astype(int), np.round(v).astype(int)
+    assert ((ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)).all()
+    np.testing.assert_allclose(z, s['depth'][1][vi, ui], rtol=0.03)
+    assert seen_by_others(s, 0, []).sum() == 0
+
+
 def test_scanlines_and_dense():
     s = sample_views(6, 1, 128, 96, 'tabletop')
     d = s['depth'][0]

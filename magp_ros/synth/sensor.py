@@ -3,7 +3,7 @@
 import cv2
 import numpy as np
 
-MODES = ('realistic', 'sparse', 'scanlines', 'dense')
+MODES = ('realistic', 'sparse', 'scanlines', 'dense', 'features')
 
 
 def _luma(rgb):
@@ -43,7 +43,7 @@ def _blobs(rng, h, w, n):
     return m.astype(bool)
 
 
-def simulate_depth_sensor(depth, rgb, rng, mode, density=None, normal=None, K=None):
+def simulate_depth_sensor(depth, rgb, rng, mode, density=None, normal=None, K=None, region=None):
     """Sensor depth (H,W) float32 metres with NaN = invalid, from true depth (H,W).
 
     mode:
@@ -54,6 +54,10 @@ def simulate_depth_sensor(depth, rgb, rng, mode, density=None, normal=None, K=No
       'sparse'    - exact depth at random pixels, `density` (default rng-uniform 1-5%).
       'scanlines' - LiDAR-like: rows every few pixels, subsampled columns, range-limited.
       'dense'     - true depth with small noise (0.1% z).
+      'features'  - what `magp_ros.triangulate` gives a posed view without depth: 20-400 samples
+                    at textured pixels (drawn by image gradient), only inside `region` (bool
+                    (H,W), the pixels another camera sees; default all), noise 0.2-2 % and
+                    0-15 % gross outliers (wrong matches), `density` overriding the count.
     """
     depth = np.asarray(depth, np.float32)
     if depth.ndim != 2:
@@ -83,6 +87,21 @@ def simulate_depth_sensor(depth, rgb, rng, mode, density=None, normal=None, K=No
         m[rows[:, None], np.arange(int(rng.integers(col_step)), w, col_step)[None]] = True
         valid &= m & (z < rng.uniform(10.0, 30.0)) & (z > 0.1)
         out = z * (1 + rng.normal(0, 0.002, z.shape)).astype(np.float32)
+    elif mode == 'features':
+        g = cv2.GaussianBlur(_luma(rgb), (3, 3), 0) if rgb is not None else z
+        wgt = np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)).ravel()
+        wgt = wgt * valid.ravel()
+        if region is not None:
+            wgt = wgt * np.asarray(region, bool).ravel()
+        n = int(round(density * h * w)) if density is not None else int(rng.integers(20, 401))
+        n = min(n, int((wgt > 0).sum()))
+        valid = np.zeros((h, w), bool)
+        if n > 0:
+            valid.ravel()[rng.choice(h * w, n, replace=False, p=wgt / wgt.sum())] = True
+        noise = rng.normal(0, rng.uniform(0.002, 0.02), z.shape)
+        wrong = rng.random(z.shape) < rng.uniform(0.0, 0.15)
+        noise = np.where(wrong, rng.uniform(-0.7, 0.7, z.shape), noise)
+        out = z * np.exp(noise).astype(np.float32)
     elif mode == 'realistic':
         # Far side of depth edges: the projector/emitter is occluded there.
         r = int(rng.integers(1, 4))
