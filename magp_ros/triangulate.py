@@ -27,7 +27,7 @@ BAND_PX = 2.0           # epipolar band half-width, pixels at MAX_SIDE
 RATIO = 0.8             # Lowe's ratio test among the candidates inside the band
 MIN_PARALLAX_DEG = 0.5  # smaller ray angles give depths too uncertain to use
 TRANSFER_POINTS = 4000  # depth pixels carried from a depth view into a view without depth
-MIN_POINTS = 8          # fewer samples than this are no evidence of the view's scale
+MIN_POINTS = 5          # fewer samples than this are no evidence of the view's scale (verified matches)
 PATCH_R = 7             # photometric check: (2r+1)^2 patch at MAX_SIDE
 MIN_ZNCC = 0.8          # (held-out scenes 0-39, wide-baseline rigs: wrong matches kept 1068 -> 135,
                         #  right ones 7093 -> 6561)
