@@ -136,6 +136,34 @@ def cpu_has_bf16():
     return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
+SPLAT_SPARSE = False
+
+
+def depth_to_model(d, w, h):
+    """Depth (H0,W0) NaN-invalid -> (h,w) float32 at the model's resolution, 0 = invalid.
+    Resized by nearest neighbour: measured values stay unblended (no invented depths at
+    edges), and the density stays the sensor's, as in training. Samples so sparse that none
+    sits on a pixel nearest resizing picks (a few triangulated features) are splatted instead,
+    each into the model pixel it falls in (the nearer wins), so their evidence is not lost."""
+    import cv2
+
+    from magp_ros.fill import SPARSE_FRACTION
+
+    h0, w0 = d.shape
+    out = np.nan_to_num(cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST), nan=0.0)
+    valid = np.isfinite(d)
+    if (out > 0).any() and not (SPLAT_SPARSE and valid.mean() < SPARSE_FRACTION):
+        return out
+    v, u = np.nonzero(valid)
+    z = d[v, u]
+    o = np.argsort(-z)                                  # far first: the nearest write wins
+    um = np.clip(np.round((u[o] + 0.5) * (w / w0) - 0.5).astype(int), 0, w - 1)
+    vm = np.clip(np.round((v[o] + 0.5) * (h / h0) - 0.5).astype(int), 0, h - 1)
+    out = np.zeros((h, w), np.float32)
+    out[vm, um] = z[o]
+    return out
+
+
 def rig_depth(images, K, T, D):
     """{view: (sparse depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
     that have K and a pose but no depth, when another view is posed: features triangulated
@@ -315,13 +343,14 @@ class Reconstructor:
         priors = [None] * v
         for i, d in enumerate(D_in):
             if d is not None:
-                # nearest keeps measured values unblended (no invented depths at edges)
-                Dm[i] = np.nan_to_num(cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST), nan=0.0)
+                Dm[i] = depth_to_model(d, w, h)
                 # the network sees the prior completed at its own resolution, as in training;
                 # the output is built on the prior completed at the input resolution, from
                 # every measurement
-                Pm[i], Qm[i] = depth_prior(Dm[i])
-                priors[i], _ = depth_prior(d)
+                pm, qm = depth_prior(Dm[i])
+                if pm is not None:
+                    Pm[i], Qm[i] = pm, qm
+                    priors[i], _ = depth_prior(d)
         k_mask = np.array([k is not None for k in K_in])
         p_mask = np.array([t is not None for t in T_in])
 
@@ -376,8 +405,8 @@ class Reconstructor:
     def _poses_from_matches(images, K_in, T_in, D, K_out, T_out, ref):
         """Views without extrinsics get their pose relative to the reference view from matched
         features (`magp_ros.relpose`), where enough matches support it; the camera head's
-        prediction stays otherwise. A translation known only in direction keeps the network's
-        length. Views without K take the focal length the estimate found. Updates K_out and
+        prediction stays otherwise. A translation known only in direction takes its length from
+        the depth either view has (`relpose.metric_scale`), else keeps the network's. Views without K take the focal length the estimate found. Updates K_out and
         T_out in place; returns {view: supporting matches}."""
         import cv2
 
@@ -400,7 +429,9 @@ class Reconstructor:
                 continue
             t = r["t"]
             if not r["metric"]:
-                t = t * np.linalg.norm((np.linalg.inv(T_out[ref]) @ T_out[i])[:3, 3])
+                # its length from depth either view has (exactly metric), else the network's
+                k = relpose.metric_scale(r, D[ref], D[i])
+                t = t * (k if k is not None else np.linalg.norm((np.linalg.inv(T_out[ref]) @ T_out[i])[:3, 3]))
             T_rel = np.eye(4)
             T_rel[:3, :3], T_rel[:3, 3] = r["R"], t
             T_out[i] = T_out[ref] @ T_rel

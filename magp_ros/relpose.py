@@ -231,7 +231,7 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
             return None
         R, t, m = r
         return dict(R=R.T, t=-R.T @ t, metric=False, K0=K0, K1=K1, n_inl=int(m.sum()),
-                    reliable=int(m.sum()) >= MIN_INLIERS_IMAGE)
+                    reliable=int(m.sum()) >= MIN_INLIERS_IMAGE, inliers=(p0[m], p1[m]))
     (H0, W0), (H1, W1) = shapes
     c = [((W0 - 1) / 2, (H0 - 1) / 2), ((W1 - 1) / 2, (H1 - 1) / 2)]
     lo, hi = np.log([0.45 * W0, 0.45 * W1]), np.log([1.3 * W0, 1.3 * W1])
@@ -281,7 +281,39 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
     R, t, g = unpack(least_squares(res, x0, loss='soft_l1', f_scale=1.0, max_nfev=80).x)
     return dict(R=R.T, t=-R.T @ t, metric=False, K0=K0 if K0 is not None else _K(g[0], c[0]),
                 K1=K1 if K1 is not None else _K(g[1], c[1]), n_inl=int(len(a)),
-                reliable=int(len(a)) >= MIN_INLIERS_IMAGE)
+                reliable=int(len(a)) >= MIN_INLIERS_IMAGE, inliers=(a, b))
+
+
+def metric_scale(r, depth0=None, depth1=None, min_samples=5):
+    """The length of an image-path estimate's unit translation in metres, from depth given in
+    either view: its inlier matches triangulated with the unit translation against the depth
+    measured at them or within 2 px (sparse depth; median ratio), or None with fewer than
+    `min_samples` such samples."""
+    from magp_ros.triangulate import MIN_PARALLAX_DEG, triangulate
+
+    if r is None or r.get("metric") or "inliers" not in r:
+        return None
+    a, b = r["inliers"]
+    T1 = np.eye(4)
+    T1[:3, :3], T1[:3, 3] = r["R"], r["t"]
+    z0, z1, ang = triangulate(a, b, r["K0"], r["K1"], np.eye(4), T1)
+    ratios = []
+    for D, p, z in ((depth0, a, z0), (depth1, b, z1)):
+        if D is None or len(p) == 0:
+            continue
+        h, w = D.shape
+        valid = np.isfinite(D) & (D > 0)
+        if not valid.any():
+            continue
+        filled, dist = nn_fill(D, valid)
+        u, v = np.round(p[:, 0]).astype(int), np.round(p[:, 1]).astype(int)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (z > 0) & (ang >= MIN_PARALLAX_DEG)
+        d = np.full(len(p), np.nan)
+        d[ok] = np.where(dist[v[ok], u[ok]] <= 2.0, filled[v[ok], u[ok]], np.nan)
+        ok &= np.isfinite(d)
+        ratios.append(d[ok] / z[ok])
+    ratios = np.concatenate(ratios) if ratios else np.zeros(0)
+    return float(np.median(ratios)) if len(ratios) >= min_samples else None
 
 
 def _nearest_filled(D):

@@ -174,3 +174,29 @@ def test_value_errors_name_the_view(rec, scene):
     bad_T[1, 3] = np.inf
     with pytest.raises(ValueError, match=r"view 2: cam_to_world has non-finite"):
         rec([img, img, img], cam_to_world=[T, T, bad_T])
+
+
+def test_a_few_sparse_samples_are_not_lost_at_the_model_resolution(rec):
+    """Samples so few that none sits on a pixel the nearest resize to the network's resolution
+    picks (a view with a handful of triangulated features) still reach the network: the output
+    is finite, keeps them, and takes its scale from them."""
+    import cv2
+
+    s = ev.heldout_scene(1)
+    h, w = s["depth"].shape[1:]
+    mw, mh = rec.model_size(w / h)
+    picked_u = set(cv2.resize(np.arange(w, dtype=np.float32)[None].repeat(2, 0), (mw, 2),
+                              interpolation=cv2.INTER_NEAREST)[0].astype(int).tolist())
+    picked_v = set(cv2.resize(np.arange(h, dtype=np.float32)[:, None].repeat(2, 1), (2, mh),
+                              interpolation=cv2.INTER_NEAREST)[:, 0].astype(int).tolist())
+    us = [u for u in range(40, w - 40) if u not in picked_u][::25][:4]
+    vs = [v for v in range(40, h - 40) if v not in picked_v][::25][:2]
+    d = np.full((h, w), np.nan, np.float32)
+    for u in us:
+        for v in vs:
+            d[v, u] = s["depth"][0][v, u]
+    assert np.isfinite(d).sum() >= 6
+    out = rec(list(s["rgb"]), depth=[d, None])
+    assert np.isfinite(out["depth"]).all()
+    np.testing.assert_allclose(out["depth"][0][np.isfinite(d)], d[np.isfinite(d)], rtol=1e-5)
+    assert abs(ev.scale_error(out["depth"][:1], s["depth"][:1])[0]) < 0.3

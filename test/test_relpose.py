@@ -90,3 +90,22 @@ def test_degenerate_matches_do_not_raise():
     assert r is None or isinstance(r["reliable"], bool)
     out = Reconstructor(num_threads=1)(list(s["rgb"]))
     assert np.isfinite(out["cam_to_world"]).all()
+
+
+def test_a_view_without_depth_or_extrinsics_takes_metres_from_its_neighbours_depth():
+    """A head RGB-D camera and a wrist RGB camera without extrinsics: the wrist's pose comes from
+    the images, known only up to scale, and its translation's length from the head's depth at
+    the matches. The wrist's depth (triangulated with that pose) then has the right scale too.
+    With the network's guess of the length, both were off by 30-100 %."""
+    rec = Reconstructor(num_threads=1)
+    t_err, s_err = [], []
+    for i in range(16):
+        s = ev.heldout_scene(i)
+        head_depth = ev.sensor_depths(s, ev.HELDOUT_SEED_BASE + i)["realistic"][0]
+        o = rec(list(s["rgb"]), depth=[head_depth, None])
+        t_gt = (np.linalg.inv(s["cam_to_world"][0]) @ s["cam_to_world"][1])[:3, 3]
+        t = (np.linalg.inv(o["cam_to_world"][0]) @ o["cam_to_world"][1])[:3, 3]
+        t_err.append(abs(np.linalg.norm(t) / np.linalg.norm(t_gt) - 1))
+        s_err.append(ev.scale_error(o["depth"][1:], s["depth"][1:])[0])
+    assert np.median(t_err) < 0.4, np.round(t_err, 2)
+    assert np.median(s_err) < 0.1, np.round(s_err, 2)
