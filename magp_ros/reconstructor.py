@@ -139,6 +139,34 @@ def cpu_has_bf16():
 SPLAT_SPARSE = False
 
 
+GRID = 2.0 ** -32      # inputs in the metric unit are rounded to this (about 2e-10 of the unit)
+
+
+def _grid(x):
+    return np.round(np.asarray(x, np.float64) / GRID) * GRID
+
+
+def metric_unit(T, D):
+    """The scene's own unit of length, from the given metric inputs only (so it scales with
+    them): the median of the given depths, else the mean distance of the posed cameras from
+    their centroid, else 1 (no metric input: nothing to normalise)."""
+    ds = [d[np.isfinite(d)] for d in D if d is not None]
+    if ds:
+        return float(np.median(np.concatenate(ds)))
+    c = np.array([t[:3, 3] for t in T if t is not None])
+    if len(c) >= 2:
+        spread = float(np.linalg.norm(c - c.mean(0), axis=1).mean())
+        if spread > 0:
+            return spread
+    return 1.0
+
+
+def _in_unit(T, unit):
+    out = np.array(T, np.float64)
+    out[:3, 3] = _grid(out[:3, 3] / unit)
+    return out
+
+
 def depth_to_model(d, w, h):
     """Depth (H0,W0) NaN-invalid -> (h,w) float32 at the model's resolution, 0 = invalid.
     Resized by nearest neighbour: measured values stay unblended (no invented depths at
@@ -281,8 +309,16 @@ class Reconstructor:
     def __call__(self, images, K=None, cam_to_world=None, depth=None, points=True):
         """See the module docstring; `points=False` skips the full-resolution point maps
         (`points` is then None) for callers that back-project a subsample themselves."""
-        images, K_in, T_in, D_in, (h0, w0) = self._check(images, K, cam_to_world, depth)
+        images, K_in, T_given, D_given, (h0, w0) = self._check(images, K, cam_to_world, depth)
         v = len(images)
+        # everything below runs in a unit measured from the metric inputs, on inputs rounded to
+        # a fine grid: scaling the given translations and depths by any alpha then gives the
+        # same numbers to work on, so every threshold (feature checks, the plane sweep, bf16
+        # rounding) decides the same way and f(I, K, R, a t, a D) = a f(I, K, R, t, D) holds to
+        # float precision, not only approximately
+        unit = metric_unit(T_given, D_given)
+        T_in = [None if t is None else _in_unit(t, unit) for t in T_given]
+        D_in = [None if d is None else _grid(d / unit).astype(np.float32) for d in D_given]
         given_depth = np.array([d is not None for d in D_in])
         k_mask = np.array([k is not None for k in K_in])
         p_mask = np.array([t is not None for t in T_in])
@@ -304,7 +340,15 @@ class Reconstructor:
                 mode = net["scale_mode"]        # the evidence the inputs carried, not the pass's
                 net = self._infer(images, K_in, T_in, D_in, (h0, w0))
                 net["K"], net["cam_to_world"], net["scale_mode"] = K_out, T_out, mode
-        depth_out = net["depth"]
+        # back to metres; given inputs come back exactly as given
+        depth_out = net["depth"] * np.float32(unit)
+        T_out = T_out.copy()
+        T_out[:, :3, 3] *= unit
+        for i in range(v):
+            if T_given[i] is not None:
+                T_out[i] = T_given[i]
+            if D_given[i] is not None:
+                np.copyto(depth_out[i], D_given[i], where=np.isfinite(D_given[i]))
 
         if points:
             points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)]).astype(np.float32, copy=False)
@@ -318,7 +362,7 @@ class Reconstructor:
             "cam_to_world": T_out,
             "points": points,
             "tokens": tokens,
-            "scale": net["scale"],
+            "scale": net["scale"] * unit,
             "scale_mode": net["scale_mode"],
             "rig_points": {i: int(n) for i, (_, n) in rig_points.items()},
             "pose_matches": matched,
