@@ -1,3 +1,5 @@
+# NOT SHIPPED (session 4): 3000 steps, 51 min; image+camera delta 0.637 -> 0.617 against the
+# phase-3 weights, holes and image-only slightly better (MODEL_CARD, known problem 1).
 # Phase 4: fine-tunes the phase-3 weights (--init) on the input the Reconstructor really gives a
 # posed view without depth: a few hundred triangulated features, only where another camera
 # sees, with noise and some wrong matches ('features' depth, p_rig_features). Phases 1-3 only
