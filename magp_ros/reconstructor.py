@@ -150,9 +150,14 @@ def metric_unit(T, D):
     """The scene's own unit of length, from the given metric inputs only (so it scales with
     them): the median of the given depths, else the mean distance of the posed cameras from
     their centroid, else 1 (no metric input: nothing to normalise)."""
-    ds = [d[np.isfinite(d)] for d in D if d is not None]
+    ds = [d.ravel() for d in D if d is not None]
     if ds:
-        return float(np.median(np.concatenate(ds)))
+        step = max(1, sum(len(d) for d in ds) // 40000)     # which pixels: not the scale
+        z = np.concatenate([d[::step] for d in ds])
+        z = z[np.isfinite(z)]
+        if len(z) == 0:                                      # all valid samples between the stride
+            z = np.concatenate([d[np.isfinite(d)] for d in ds])
+        return float(np.median(z))
     c = np.array([t[:3, 3] for t in T if t is not None])
     if len(c) >= 2:
         spread = float(np.linalg.norm(c - c.mean(0), axis=1).mean())
@@ -318,7 +323,9 @@ class Reconstructor:
         # float precision, not only approximately
         unit = metric_unit(T_given, D_given)
         T_in = [None if t is None else _in_unit(t, unit) for t in T_given]
-        D_in = [None if d is None else _grid(d / unit).astype(np.float32) for d in D_given]
+        # (depth: float64 division, then float32; the caller's own float32 rounding of a scaled
+        # depth is below what any grid could undo)
+        D_in = [None if d is None else (d.astype(np.float64) / unit).astype(np.float32) for d in D_given]
         given_depth = np.array([d is not None for d in D_in])
         k_mask = np.array([k is not None for k in K_in])
         p_mask = np.array([t is not None for t in T_in])
