@@ -50,7 +50,6 @@ NS = 1_000_000_000
 EXIT_OK, EXIT_DAMAGED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 INCOMPLETE_SUFFIX = '.incomplete'
 QUEUE_MESSAGES = 64  # output messages waiting for the writer thread (a few sets)
-READ_AHEAD = 32      # input messages read and decoded ahead of the model (a few sets)
 # Salvaged mcap files are read in file order; writers may group messages (ours group by topic
 # within 1 s windows), so messages are re-ordered over this much receive time.
 SALVAGE_REORDER_NS = 3 * NS
@@ -442,54 +441,6 @@ def _input_topics(params, topics, warn=None):
 # =============================================================================================
 # Writing
 # =============================================================================================
-
-class _ReadAhead:
-    """`bag.messages(...)` read and decoded on a thread while the model runs: iterating
-    yields (topic, msgtype, log_ns, raw, decoded), `decoded` what `decode(topic, msgtype, raw)`
-    returned. A bounded queue keeps memory flat; a reading error is raised where the main
-    thread iterates; `close` stops the thread (an interrupted run)."""
-
-    _END = object()
-
-    def __init__(self, bag, topics, start_ns, stop_ns, decode, maxsize=READ_AHEAD):
-        self._queue = queue.Queue(maxsize=maxsize)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read, args=(bag, topics, start_ns, stop_ns, decode),
-                                        name='magp_replay_reader', daemon=True)
-        self._thread.start()
-
-    def _offer(self, item):
-        while not self._stop.is_set():
-            try:
-                self._queue.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def _read(self, bag, topics, start_ns, stop_ns, decode):
-        try:
-            for topic, msgtype, log_ns, raw in bag.messages(topics, start_ns, stop_ns):
-                if not self._offer((topic, msgtype, log_ns, raw, decode(topic, msgtype, raw))):
-                    return
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
-            self._offer(exc)
-            return
-        self._offer(self._END)
-
-    def __iter__(self):
-        while True:
-            item = self._queue.get()
-            if item is self._END:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(timeout=10)
-
 
 class BagOutput:
     """A rosbag2 mcap bag written under ``<path>.incomplete/`` and renamed by `commit`."""
@@ -1092,7 +1043,6 @@ def replay(args):
         # remove the incomplete output.
         old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
         bar = None
-        reader = None
         status = EXIT_OK
         try:
             assembler = InputAssembler(params, report=report)
@@ -1142,19 +1092,9 @@ def replay(args):
                 wanted |= set(evaluator.topics)
             copy_all = args.include_inputs
             done = False
-
-            def decode(topic, msgtype, raw):
-                if topic not in wanted:
-                    return None
-                try:
-                    msg = bag.deserialize(raw, msgtype)
-                    return msg, msg_adapters.stamp_to_ns(msg.header.stamp)
-                except Exception:  # noqa: BLE001 - malformed message bytes: counted below
-                    return None
-
             t_read = time.perf_counter()
-            reader = _ReadAhead(bag, None if copy_all else wanted, start_ns, stop_ns, decode)
-            for topic, msgtype, log_ns, raw, decoded in reader:
+            for topic, msgtype, log_ns, raw in bag.messages(
+                    None if copy_all else wanted, start_ns, stop_ns):
                 if copy_all:
                     try:
                         out.write_raw(topic, msgtype, bag.to_cdr(raw, msgtype), log_ns,
@@ -1165,10 +1105,12 @@ def replay(args):
                         continue
                     if topic not in wanted:
                         continue
-                if decoded is None:
+                try:
+                    msg = bag.deserialize(raw, msgtype)
+                    stamp = msg_adapters.stamp_to_ns(msg.header.stamp)
+                except Exception:  # noqa: BLE001 - malformed message bytes
                     decode_failures[topic] += 1
                     continue
-                msg, stamp = decoded
                 if topic in inputs:
                     cam, kind = inputs[topic]
                     for s in assembler.add(cam, kind, stamp, msg):
@@ -1180,7 +1122,6 @@ def replay(args):
                     evaluator.add_gt(topic, msg, log_ns)
                 if done:
                     break
-            reader.close()       # before reading the bag again here, and the set-up is done
             if not done:
                 for s in assembler.flush():
                     if args.max_sets and stats['sets_processed'] >= args.max_sets:
@@ -1211,8 +1152,6 @@ def replay(args):
             out.abort()
             raise
         finally:
-            if reader is not None:
-                reader.close()
             signal.signal(signal.SIGTERM, old_term)
             signal.signal(signal.SIGINT, old_int)
 
