@@ -136,9 +136,6 @@ def cpu_has_bf16():
     return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
-SPLAT_SPARSE = False
-
-
 GRID = 2.0 ** -32      # inputs in the metric unit are rounded to this (about 2e-10 of the unit)
 
 
@@ -180,14 +177,11 @@ def depth_to_model(d, w, h):
     each into the model pixel it falls in (the nearer wins), so their evidence is not lost."""
     import cv2
 
-    from magp_ros.fill import SPARSE_FRACTION
-
     h0, w0 = d.shape
     out = np.nan_to_num(cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST), nan=0.0)
-    valid = np.isfinite(d)
-    if (out > 0).any() and not (SPLAT_SPARSE and valid.mean() < SPARSE_FRACTION):
+    if (out > 0).any():
         return out
-    v, u = np.nonzero(valid)
+    v, u = np.nonzero(np.isfinite(d))
     z = d[v, u]
     o = np.argsort(-z)                                  # far first: the nearest write wins
     um = np.clip(np.round((u[o] + 0.5) * (w / w0) - 0.5).astype(int), 0, w - 1)
@@ -316,11 +310,11 @@ class Reconstructor:
         (`points` is then None) for callers that back-project a subsample themselves."""
         images, K_in, T_given, D_given, (h0, w0) = self._check(images, K, cam_to_world, depth)
         v = len(images)
-        # everything below runs in a unit measured from the metric inputs, on inputs rounded to
-        # a fine grid: scaling the given translations and depths by any alpha then gives the
-        # same numbers to work on, so every threshold (feature checks, the plane sweep, bf16
-        # rounding) decides the same way and f(I, K, R, a t, a D) = a f(I, K, R, t, D) holds to
-        # float precision, not only approximately
+        # everything below runs in a unit measured from the metric inputs, with translations
+        # rounded to a fine grid of it: scaling the given translations and depths by any alpha
+        # then gives the same numbers to work on, so every threshold (feature checks, the plane
+        # sweep, bf16 rounding) decides the same way and f(I, K, R, a t, a D) = a f(I, K, R, t, D)
+        # holds to float precision, not only approximately
         unit = metric_unit(T_given, D_given)
         T_in = [None if t is None else _in_unit(t, unit) for t in T_given]
         # (depth: float64 division, then float32; the caller's own float32 rounding of a scaled
@@ -378,7 +372,8 @@ class Reconstructor:
 
     def _infer(self, images, K_in, T_in, D_in, size):
         """One network pass at the model's resolution, brought back to the input resolution:
-        depth, confidence, K and cam_to_world (given ones kept), tokens, scale."""
+        depth, confidence, K and cam_to_world (given ones kept), tokens, scale; lengths in the
+        unit T_in and D_in are in."""
         h0, w0 = size
         v = len(images)
         w, h = self.model_size(w0 / h0)
@@ -457,8 +452,9 @@ class Reconstructor:
         """Views without extrinsics get their pose relative to the reference view from matched
         features (`magp_ros.relpose`), where enough matches support it; the camera head's
         prediction stays otherwise. A translation known only in direction takes its length from
-        the depth either view has (`relpose.metric_scale`), else keeps the network's. Views without K take the focal length the estimate found. Updates K_out and
-        T_out in place; returns {view: supporting matches}."""
+        the depth either view has (`relpose.metric_scale`), else keeps the network's. Views
+        without K take the focal length the estimate found. Updates K_out and T_out in place;
+        returns {view: supporting matches}."""
         import cv2
 
         from magp_ros import relpose
