@@ -218,8 +218,9 @@ class Reconstructor:
     """MAGP inference on numpy arrays. `weights`: path, None (shipped) or 'random' (untrained,
     for development only). `triangulate`: give views that have a camera but no depth the
     depth triangulated from the rig (`rig_depth`), and views posed by matching the depth
-    triangulated with those poses (a second network pass; from images alone that depth has
-    the network's scale); False leaves them to the network alone.
+    triangulated with those poses (a second network pass; from images alone, scaled to the
+    first pass's depth, the network's guess of a scale images cannot give); False leaves them
+    to the network alone.
     `relpose`: give views without extrinsics the pose found from matched features
     (`magp_ros.relpose`) where it is well supported; False keeps the camera head's.
     `bf16`: autocast the network to bfloat16 (None: where the CPU has native bf16; the plane
@@ -338,9 +339,19 @@ class Reconstructor:
             if extra:
                 rig_points.update(extra)
                 D_in = [extra[i][0] if i in extra else D_in[i] for i in range(v)]
-                mode = net["scale_mode"]        # the evidence the inputs carried, not the pass's
+                first = net
                 net = self._infer(images, K_in, T_in, D_in, (h0, w0))
-                net["K"], net["cam_to_world"], net["scale_mode"] = K_out, T_out, mode
+                # the evidence the inputs carried, not the pass's
+                net["K"], net["cam_to_world"], net["scale_mode"] = K_out, T_out, first["scale_mode"]
+                if not (p_mask.sum() >= 2 or given_depth.any()):
+                    # images alone: the matched translations' length is the camera head's
+                    # guess; the network's depth is the better-founded guess of the scale
+                    k = float(np.median(first["depth"]) / np.median(net["depth"]))
+                    net["depth"] = net["depth"] * np.float32(k)
+                    rel = np.linalg.inv(T_out[ref]) @ T_out            # about the reference view
+                    rel[:, :3, 3] *= k
+                    T_out = T_out[ref] @ rel
+                    net["cam_to_world"] = T_out
         # back to metres; given inputs come back exactly as given
         depth_out = net["depth"] * np.float32(unit)
         T_out = T_out.copy()

@@ -139,5 +139,8 @@ def test_image_only_views_posed_by_matching_get_triangulated_structure():
         o = on(list(s["rgb"]))
         assert o["pose_matches"] and len(o["rig_points"]) == 2, (s["rig"], o["pose_matches"], o["rig_points"])
         assert not o["given"]["depth"].any() and not o["given"]["pose"].any()
-        gain.append(_aligned_delta(o["depth"], s["depth"]) - _aligned_delta(off(list(s["rgb"]))["depth"], s["depth"]))
+        first = off(list(s["rgb"]))["depth"]
+        # images carry no scale: the second pass keeps the first pass's (the network's) guess
+        assert abs(np.median(o["depth"]) / np.median(first) - 1) < 1e-3
+        gain.append(_aligned_delta(o["depth"], s["depth"]) - _aligned_delta(first, s["depth"]))
     assert np.mean(gain) > 0.1, gain
