@@ -82,24 +82,14 @@ def flexible_conditioning(sample, rng, cfg: TrainConfig):
 
 def seen_by_others(sample, i, others, rel_tol=0.03):
     """bool (H,W): pixels of view i that one of the views `others` sees (gt depth agrees)."""
-    z = sample["depth"][i].astype(np.float64)
-    h, w = z.shape
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    X = (np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3) @ np.linalg.inv(sample["K"][i]).T) * z.reshape(-1, 1)
-    Ti = sample["cam_to_world"][i]
-    Xw = X @ Ti[:3, :3].T + Ti[:3, 3]
-    seen = np.zeros(h * w, bool)
+    from magp_ros.eval import covisible
+
+    depth = sample["depth"].astype(np.float64)
+    seen = np.zeros(depth[i].size, bool)
     for j in others:
-        Tj = sample["cam_to_world"][j]
-        c = (Xw - Tj[:3, 3]) @ Tj[:3, :3]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            p = c @ np.asarray(sample["K"][j], np.float64).T
-            uj, vj = np.round(p[:, 0] / p[:, 2]), np.round(p[:, 1] / p[:, 2])
-        ok = (c[:, 2] > 0) & (uj >= 0) & (uj < w) & (vj >= 0) & (vj < h)
-        zj = np.zeros(h * w)
-        zj[ok] = sample["depth"][j][vj[ok].astype(int), uj[ok].astype(int)]
-        seen |= ok & (np.abs(c[:, 2] - zj) <= rel_tol * np.maximum(zj, 1e-9))
-    return seen.reshape(h, w) & (z > 0)
+        src, _ = covisible(depth, sample["K"], sample["cam_to_world"], i, j, rel_tol=rel_tol)
+        seen[src] = True
+    return seen.reshape(depth[i].shape) & (depth[i] > 0)
 
 
 def make_batch(seed, cfg: TrainConfig):

@@ -40,11 +40,7 @@ def features(rgb, nfeatures=N_FEATURES, layers=3, max_side=MAX_SIDE):
     """uint8 RGB (H,W,3) or grey -> (keypoints (N,2) float64 in input pixels, RootSIFT
     descriptors (N,128) float32), found on the image downscaled to `max_side` (None: as it is).
     Empty arrays when the image has no texture."""
-    h, w = rgb.shape[:2]
-    f = min(1.0, max_side / max(h, w)) if max_side else 1.0
-    grey = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-    if f < 1.0:
-        grey = cv2.resize(grey, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
+    grey, f = _grey(rgb, max_side)
     sift = cv2.SIFT_create(nfeatures=nfeatures, nOctaveLayers=layers, contrastThreshold=CONTRAST)
     kp, desc = sift.detectAndCompute(grey, None)
     if desc is None or len(kp) == 0:
@@ -198,14 +194,15 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     return best
 
 
-def _grey(rgb):
-    """float32 grey image at the features' scale (long side <= MAX_SIDE) and that scale."""
+def _grey(rgb, max_side=MAX_SIDE):
+    """Grey uint8 image downscaled to `max_side` on its long side (None: as it is), and the
+    scale factor: what features are found on and matches are checked on."""
     h, w = rgb.shape[:2]
-    f = min(1.0, MAX_SIDE / max(h, w))
-    g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+    f = min(1.0, max_side / max(h, w)) if max_side else 1.0
+    g = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     if f < 1.0:
         g = cv2.resize(g, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
-    return g.astype(np.float32), f
+    return g, f
 
 
 def _scaled_K(K, f):
@@ -262,7 +259,8 @@ def metric_evidence(images, K, T, depth, views):
                 p0, z0 = p0[ok], z0[ok]
                 for k in (i, j):
                     if k not in greys:
-                        greys[k] = _grey(images[k])
+                        g, f = _grey(images[k])
+                        greys[k] = g.astype(np.float32), f
                 (gi, fi), (gj, fj) = greys[i], greys[j]
                 ok = photo_consistent(gi, gj, (p0 + 0.5) * fi - 0.5, z0, _scaled_K(K[i], fi), _scaled_K(K[j], fj),
                                       T[i], T[j]) >= MIN_ZNCC
