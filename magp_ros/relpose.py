@@ -289,14 +289,12 @@ def metric_scale(r, depth0=None, depth1=None, min_samples=5):
     either view: its inlier matches triangulated with the unit translation against the depth
     measured at them or within 2 px (sparse depth; median ratio), or None with fewer than
     `min_samples` such samples."""
-    from magp_ros.triangulate import MIN_PARALLAX_DEG, triangulate
-
     if r is None or r.get("metric") or "inliers" not in r:
         return None
     a, b = r["inliers"]
     T1 = np.eye(4)
     T1[:3, :3], T1[:3, 3] = r["R"], r["t"]
-    z0, z1, ang = triangulate(a, b, r["K0"], r["K1"], np.eye(4), T1)
+    z0, z1, ang = triangulate.triangulate(a, b, r["K0"], r["K1"], np.eye(4), T1)
     ratios = []
     for D, p, z in ((depth0, a, z0), (depth1, b, z1)):
         if D is None or len(p) == 0:
@@ -307,7 +305,7 @@ def metric_scale(r, depth0=None, depth1=None, min_samples=5):
             continue
         filled, dist = nn_fill(D, valid)
         u, v = np.round(p[:, 0]).astype(int), np.round(p[:, 1]).astype(int)
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (z > 0) & (ang >= MIN_PARALLAX_DEG)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (z > 0) & (ang >= triangulate.MIN_PARALLAX_DEG)
         d = np.full(len(p), np.nan)
         d[ok] = np.where(dist[v[ok], u[ok]] <= 2.0, filled[v[ok], u[ok]], np.nan)
         ok &= np.isfinite(d)
@@ -336,5 +334,5 @@ def relative_pose(rgb0, rgb1, depth0=None, depth1=None, K0=None, K1=None, feats=
         out = pose_from_depth(p0, p1, D0, D1, shapes, K0, K1)
         if out is not None:
             return out
-    greys = [x if x.ndim == 2 else cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (rgb0, rgb1)]
+    greys = [triangulate.grey_image(x, None)[0] for x in (rgb0, rgb1)]
     return pose_from_images(p0, p1, shapes, greys, K0, K1)

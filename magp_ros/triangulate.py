@@ -40,7 +40,7 @@ def features(rgb, nfeatures=N_FEATURES, layers=3, max_side=MAX_SIDE):
     """uint8 RGB (H,W,3) or grey -> (keypoints (N,2) float64 in input pixels, RootSIFT
     descriptors (N,128) float32), found on the image downscaled to `max_side` (None: as it is).
     Empty arrays when the image has no texture."""
-    grey, f = _grey(rgb, max_side)
+    grey, f = grey_image(rgb, max_side)
     sift = cv2.SIFT_create(nfeatures=nfeatures, nOctaveLayers=layers, contrastThreshold=CONTRAST)
     kp, desc = sift.detectAndCompute(grey, None)
     if desc is None or len(kp) == 0:
@@ -194,7 +194,7 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     return best
 
 
-def _grey(rgb, max_side=MAX_SIDE):
+def grey_image(rgb, max_side=MAX_SIDE):
     """Grey uint8 image downscaled to `max_side` on its long side (None: as it is), and the
     scale factor: what features are found on and matches are checked on."""
     h, w = rgb.shape[:2]
@@ -259,7 +259,7 @@ def metric_evidence(images, K, T, depth, views):
                 p0, z0 = p0[ok], z0[ok]
                 for k in (i, j):
                     if k not in greys:
-                        g, f = _grey(images[k])
+                        g, f = grey_image(images[k])
                         greys[k] = g.astype(np.float32), f
                 (gi, fi), (gj, fj) = greys[i], greys[j]
                 ok = photo_consistent(gi, gj, (p0 + 0.5) * fi - 0.5, z0, _scaled_K(K[i], fi), _scaled_K(K[j], fj),

@@ -67,7 +67,7 @@ def test_photo_consistency_tells_right_depth_from_wrong(i):
     from scipy.spatial import cKDTree
     d, _ = cKDTree(seen[0]).query(uv)
     uv, z = uv[d < 2][:400], z[d < 2][:400]
-    g0, g1 = (tri._grey(im)[0].astype(np.float32) for im in s["rgb"][:2])
+    g0, g1 = (tri.grey_image(im)[0].astype(np.float32) for im in s["rgb"][:2])
     right = tri.photo_consistent(g0, g1, uv, z, K[0], K[1], T[0], T[1]) >= tri.MIN_ZNCC
     wrong = tri.photo_consistent(g0, g1, uv, z * 1.25, K[0], K[1], T[0], T[1]) >= tri.MIN_ZNCC
     assert right.mean() > 0.5, right.mean()
