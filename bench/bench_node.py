@@ -36,7 +36,7 @@ import _benchutil as bu  # noqa: E402
 HERE = os.path.abspath(__file__)
 ROOT = os.path.dirname(os.path.dirname(HERE))
 CAMERAS = ['cam0', 'cam1']
-STAGES = ('sync', 'queue', 'decode', 'model', 'backproject', 'serialise', 'publish')
+STAGES = ('arrival', 'sync', 'queue', 'decode', 'model', 'backproject', 'serialise', 'publish')
 MS = 1_000_000
 
 

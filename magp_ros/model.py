@@ -408,8 +408,12 @@ class DPTHead(nn.Module):
         sweep_conf (BV,1,H,W). Returns log-depth (BV,1,H,W), confidence logit (BV,1,H,W)."""
         bv = rgb.shape[0]
         H, W = rgb.shape[-2:]
+        # channels-last (NHWC) maps: with the weights in that format too (`Reconstructor` does
+        # it) these convolutions run ~2x faster in fp32 on CPU; the same numbers otherwise
+        cl = torch.channels_last
+        rgb, prior, sweep_conf = (z.contiguous(memory_format=cl) for z in (rgb, prior, sweep_conf))
         maps = [r(t).transpose(1, 2).reshape(bv, -1, hp, wp) for r, t in zip(self.reassemble, taps)]
-        x = self.fuse16(torch.cat(maps, 1))
+        x = self.fuse16(torch.cat(maps, 1).contiguous(memory_format=cl))
 
         def at(z, size, mode="bilinear"):
             if z.shape[-2:] == size:

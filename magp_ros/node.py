@@ -39,7 +39,7 @@ OUTPUT_TYPES = {'sensor_msgs/msg/PointCloud2': PointCloud2, 'sensor_msgs/msg/Ima
                 'geometry_msgs/msg/PoseArray': PoseArray}
 WARN_PERIOD_S = 5.0   # one warning per topic and problem per this many seconds
 FORWARD_JUMP_NS = 1_000_000_000  # an image this much newer than the last one: a gap
-STAGES = ('sync', 'queue', 'decode', 'model', 'backproject', 'serialise', 'publish')
+STAGES = ('arrival', 'sync', 'queue', 'decode', 'model', 'backproject', 'serialise', 'publish')
 
 
 class _Stats:
@@ -77,7 +77,8 @@ class MagpNode(Node):
         self._stats = _Stats()
         self._tick = time.monotonic()
         self._warned = {}              # (topic, category) -> (last monotonic, suppressed count)
-        self._recv = deque(maxlen=64)  # ((camera, stamp_ns), monotonic receive time) of images
+        # ((camera, stamp_ns), monotonic receive time, clock receive time ns) of images
+        self._recv = deque(maxlen=64)
         # Totals since start. Every set the synchroniser completes ends up in exactly one of
         # published / dropped / skipped, or is in flight (waiting in the slot or running):
         # the diagnostics give all of them, so a soak can account for every set.
@@ -139,7 +140,7 @@ class MagpNode(Node):
                 self._report(Problem(cam, kind, topic, 'stamp', f'{exc}; message dropped'))
                 return
             if kind == 'image':
-                self._recv.append(((cam, stamp), now))
+                self._recv.append(((cam, stamp), now, self.get_clock().now().nanoseconds))
                 self._image_size[cam] = f'{msg.width}x{msg.height}'
                 last = self._last_image.get(cam)
                 self._last_image[cam] = stamp
@@ -161,12 +162,15 @@ class MagpNode(Node):
 
     def _submit(self, input_set, now):
         keys = {(c.name, c.stamp_ns) for c in input_set.cameras}
-        arrived = [t for key, t in self._recv if key in keys]
-        sync_s = now - max(arrived) if arrived else 0.0
+        arrived = [(t, c) for key, t, c in self._recv if key in keys]
+        sync_s = now - max(arrived)[0] if arrived else 0.0
+        # stamp -> the set's last image received: the sensor's and the transport's share of the
+        # latency, before this node can do anything
+        arrival_s = (max(c for _, c in arrived) - input_set.stamp_ns) / 1e9 if arrived else 0.0
         with self._cond:
             if self._pending is not None:
                 self.sets_dropped += 1
-            self._pending = (input_set, time.monotonic(), sync_s)
+            self._pending = (input_set, time.monotonic(), sync_s, arrival_s)
             self._cond.notify()
 
     # -- worker thread ------------------------------------------------------------------------
@@ -183,14 +187,14 @@ class MagpNode(Node):
                     self._cond.wait(None if self._pending is None else next_start - now)
                 if self._stopping:
                     return
-                input_set, queued, sync_s = self._pending
+                input_set, queued, sync_s, arrival_s = self._pending
                 self._pending = None
                 self._busy = True
             start = time.monotonic()
             next_start = start + period
             published = False
             try:
-                published = self._run(input_set, sync_s, start - queued)
+                published = self._run(input_set, sync_s, start - queued, arrival_s)
             except Exception as exc:  # noqa: BLE001 - the node must outlive any one set
                 if self._stopping or not rclpy.ok(context=self.context):
                     return
@@ -208,7 +212,7 @@ class MagpNode(Node):
                     else:
                         self.sets_skipped += 1
 
-    def _run(self, input_set, sync_s, queue_s):
+    def _run(self, input_set, sync_s, queue_s, arrival_s=0.0):
         """Process and publish one set; True if published, False if skipped."""
         try:
             result = self.pipeline.process(input_set)
@@ -227,6 +231,7 @@ class MagpNode(Node):
             st = self._stats
             st.published += 1
             st.latency_ms.append(latency_ms)
+            st.stage('arrival', arrival_s)
             st.stage('sync', sync_s)
             st.stage('queue', queue_s)
             for name, seconds in result.timings.items():

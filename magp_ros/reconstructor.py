@@ -9,6 +9,9 @@ valid depth was given the output depth is that depth (the network fills and corr
 """
 from __future__ import annotations
 
+import concurrent.futures
+import os
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -248,12 +251,25 @@ class Reconstructor:
         self.bf16 = bool(bf16) if bf16 is not None else (self.device.type == "cpu" and cpu_has_bf16())
         if self.bf16:
             self._cast_weights_bf16()
+        # the DPT head's convolutions take NHWC maps (see DPTHead.forward); NHWC weights keep
+        # mkldnn from reordering both: 2 views at the default size, forward 38 -> 30 ms in fp32,
+        # 31 -> 28 ms in bf16 (2 threads)
+        self.model.dpt_head.to(memory_format=torch.channels_last)
+        self._pool, self._pool_pid = None, None
         self.triangulate = bool(triangulate)
         self.relpose = bool(relpose)
         w, h = self.model_size(4 / 3)
         self.input_size = (w, h)
         self.token_dim = cfg.dim + 4          # learned features + (x, y, z, depth) in metres
         self.tokens_per_view = 1 + (w // cfg.patch) * (h // cfg.patch)
+
+    def _prior_pool(self):
+        """One helper thread, made in the process that uses it (a pool inherited through fork
+        has no thread and would never run the work)."""
+        if self._pool_pid != os.getpid():
+            self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="magp_prior")
+            self._pool_pid = os.getpid()
+        return self._pool
 
     def _cast_weights_bf16(self):
         """Store the Linear and Conv2d weights that run under bf16 autocast in bf16, so autocast
@@ -397,7 +413,7 @@ class Reconstructor:
         Dm = np.zeros((v, h, w), np.float32)
         Pm = np.zeros((v, h, w), np.float32)
         Qm = np.zeros((v, h, w), np.float32)
-        priors = [None] * v
+        full = []
         for i, d in enumerate(D_in):
             if d is not None:
                 Dm[i] = depth_to_model(d, w, h)
@@ -407,7 +423,11 @@ class Reconstructor:
                 pm, qm = depth_prior(Dm[i])
                 if pm is not None:
                     Pm[i], Qm[i] = pm, qm
-                    priors[i], _ = depth_prior(d)
+                    full.append(i)
+        # the full-resolution priors are not needed before the network's output: filled on a
+        # helper thread while it runs (OpenCV and numpy release the GIL). With one model thread,
+        # as magp_node runs it, a 2-view 640x480 RGB-D call takes 50 ms instead of 57
+        pending = self._prior_pool().submit(lambda: {i: depth_prior(D_in[i])[0] for i in full}) if full else None
         k_mask = np.array([k is not None for k in K_in])
         p_mask = np.array([t is not None for t in T_in])
 
@@ -428,6 +448,8 @@ class Reconstructor:
         # where depth was given, the network's correction to the prior is upsampled and applied
         # to the full-resolution prior, so the output keeps the detail of every measurement
         # (views whose given depth is valid everywhere are that depth: nothing to compute)
+        priors = pending.result() if pending is not None else {}
+        priors = [priors.get(i) for i in range(v)]
         dense = [d is not None and bool(np.isfinite(d).all()) for d in D_in]
         rest = [i for i in range(v) if not dense[i]]
         depth_out = np.empty((v, h0, w0), np.float32)

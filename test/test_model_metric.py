@@ -202,3 +202,36 @@ def test_a_few_sparse_samples_are_not_lost_at_the_model_resolution(rec):
     assert np.isfinite(out["depth"]).all()
     np.testing.assert_allclose(out["depth"][0][np.isfinite(d)], d[np.isfinite(d)], rtol=1e-5)
     assert abs(ev.scale_error(out["depth"][:1], s["depth"][:1])[0]) < 0.3
+
+
+def test_dpt_head_memory_layout_does_not_change_the_output(scene):
+    # the Reconstructor keeps the DPT head's weights channels-last for speed; the numbers a
+    # user gets must be those of the plain layout (fp32, where rounding would show)
+    import torch
+    r = Reconstructor(num_threads=1, bf16=False)
+    args = dict(K=list(scene["K"][:2]), cam_to_world=list(scene["cam_to_world"][:2]),
+                depth=[scene["sensor"][0], None])
+    fast = r(list(scene["rgb"][:2]), **args)
+    r.model.dpt_head.to(memory_format=torch.contiguous_format)
+    plain = r(list(scene["rgb"][:2]), **args)
+    np.testing.assert_allclose(fast["depth"], plain["depth"], rtol=1e-5)
+    np.testing.assert_allclose(fast["confidence"], plain["confidence"], rtol=1e-5, atol=1e-6)
+
+
+def test_reconstructor_keeps_working_in_a_forked_child(rec, scene):
+    # depth is completed on a helper thread; a process forked from a user's (multiprocessing's
+    # default start method on Linux) has no such thread and must not wait for it forever
+    import os
+    import signal
+    args = dict(depth=[scene["sensor"][0]])
+    ref = rec([scene["rgb"][0]], **args)["depth"]
+    pid = os.fork()
+    if pid == 0:                                    # child: exit code says whether it worked
+        code = 2
+        try:
+            signal.alarm(60)                        # a hang ends it by SIGALRM
+            code = 0 if np.array_equal(rec([scene["rgb"][0]], **args)["depth"], ref) else 1
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, status
