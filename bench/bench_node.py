@@ -294,14 +294,16 @@ def bench(args):
     with rx.lock:
         arrivals = {k: list(v) for k, v in rx.arrivals.items()}
         diag = list(rx.diag)
-    win = (t_measure, t_end)
+    # the cameras publish from READY (t_start) for `total` seconds: the window ends with their
+    # last frame, not when this process noticed their exit (up to a second later, no input)
+    win = (t_measure, min(t_end, t_start + int(total * 1e9)))
 
     def in_window(items):
         return [a for a in items if win[0] <= a[1] <= win[1]]
 
     pts = in_window(arrivals['magp/points'])
     poses = in_window(arrivals['magp/poses'])
-    seconds = (t_end - t_measure) / 1e9
+    seconds = (win[1] - win[0]) / 1e9
     rate = len(pts) / seconds if seconds > 0 else 0.0
     lat_poses = [(r - s) / 1e6 for r, s, _ in poses]
     lat_points = [(r - s) / 1e6 for r, s, _ in pts]
@@ -332,6 +334,13 @@ def bench(args):
           '<= 1536', rss_max is not None and rss_max <= 1536),
         F('node stamp -> publish p50 / p95 (diagnostics, median of 1 s windows)',
           None if node_p50 is None else f'{node_p50:.1f} / {node_p95:.1f}', 'ms'),
+        # the performance issue's targets: every input set out (within one at the window's
+        # edges), and p50 stamp -> publish as the node measures it right after publishing
+        F(f'target: every input set published ({args.rate:g} Hz in)', round(rate, 2), 'Hz',
+          f'>= {args.rate:g}', len(pts) >= int(seconds * args.rate) - 1,
+          note=f'{len(pts)} sets in {seconds:.1f} s'),
+        F('target: node stamp -> publish p50 (diagnostics)', node_p50, 'ms', '<= 70',
+          node_p50 is not None and node_p50 <= 70),
         F('magp/points stamp -> received p50 / p95',
           None if not lat_points else f'{pct(lat_points, 50):.1f} / {pct(lat_points, 95):.1f}',
           'ms', note=f'{int(np.median([n for _, _, n in pts])) if pts else 0} points per cloud'),

@@ -382,8 +382,19 @@ class AlternatingAttention(nn.Module):
 
 # --------------------------------------------------------------------------- heads
 
+class GELU(nn.GELU):
+    """nn.GELU that walks a channels-last map in its memory order: on the strided NCHW view
+    PyTorch's CPU kernel is not vectorised (1 thread, 2 views at the default size: 43 -> 37 ms
+    a Reconstructor call). Same function; bf16 results differ in the last bit (<1e-5)."""
+
+    def forward(self, x):
+        if x.dim() == 4 and x.is_contiguous(memory_format=torch.channels_last):
+            return F.gelu(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
+        return F.gelu(x)
+
+
 def conv_block(cin, cout):
-    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.GELU(), nn.Conv2d(cout, cout, 3, padding=1), nn.GELU())
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), GELU(), nn.Conv2d(cout, cout, 3, padding=1), GELU())
 
 
 class DPTHead(nn.Module):
@@ -399,7 +410,7 @@ class DPTHead(nn.Module):
         self.fuse16 = conv_block(c * n_taps, c)
         self.fuse4 = conv_block(c + 3 + 4, c)        # + rgb, prior (log, level, avail), sweep conf
         self.fuse2 = conv_block(c + 3 + 3, c // 2)
-        self.out = nn.Sequential(nn.Conv2d(c // 2 + 3 + 3, c // 2, 3, padding=1), nn.GELU(), nn.Conv2d(c // 2, 2, 3, padding=1))
+        self.out = nn.Sequential(nn.Conv2d(c // 2 + 3 + 3, c // 2, 3, padding=1), GELU(), nn.Conv2d(c // 2, 2, 3, padding=1))
         nn.init.zeros_(self.out[-1].weight)
         nn.init.zeros_(self.out[-1].bias)
 
