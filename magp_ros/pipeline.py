@@ -165,7 +165,8 @@ class InputAssembler:
     of its cameras (camera info, depth, pose that arrived within the last second) has not yet
     reached the image stamp, so that its matching message can still come; it is released when
     they arrive, when the next set completes, or on `flush`. Stamps jumping back by more than
-    a second (bag loop, simulation reset) reset everything.
+    a second (bag loop, simulation reset) reset the synchroniser and forget the auxiliary
+    messages of the old timeline (see `reset`).
 
     ``report``: called with each `Problem` (default: appended to ``self.problems``).
     Counters: ``sets`` (emitted), ``resets``, ``rejected`` (messages not used: out of order,
@@ -203,7 +204,7 @@ class InputAssembler:
                           f'time jumped back by {(exc.last_ns - stamp_ns) / NS:.3f} s; '
                           'synchroniser reset')
             out = self.flush()
-            self.reset()
+            self.reset(stamp_ns)
             self.resets += 1
             return out + self._complete(self.sync.add(camera, stamp_ns, msg))
         except OutOfOrderError as exc:
@@ -227,11 +228,18 @@ class InputAssembler:
         held, self._held = self._held, None
         return [self._assemble(held)]
 
-    def reset(self):
-        """Forget all pending messages (time jumped back)."""
+    def reset(self, stamp_ns=None):
+        """Forget pending messages: time jumped back, to the image stamped ``stamp_ns``.
+        Camera info, depth and pose that already belong to the new timeline (stamped up to
+        half a second after that image) are kept: a bag loop's first camera info and depth
+        arrive before its first image, and a camera info sent once would otherwise be lost
+        for the whole loop. ``stamp_ns`` None forgets everything."""
         self.sync.reset()
         for cache in self._caches.values():
-            cache.clear()
+            if stamp_ns is None:
+                cache.clear()
+            else:
+                cache.drop_after(stamp_ns + AUX_LIVE_NS // 2)
         self._held = None
 
     @property

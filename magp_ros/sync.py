@@ -428,5 +428,13 @@ class NearestCache:
         self._items.clear()
         self._latest = None
 
+    def drop_after(self, stamp_ns):
+        """Forget the messages stamped later than ``stamp_ns`` (a time jump back: they belong
+        to the timeline that ended); the rest keep their arrival order."""
+        stamp_ns = _as_ns(stamp_ns, 'stamp_ns')
+        kept = [item for item in self._items if item[0] <= stamp_ns]
+        self._items = deque(kept, maxlen=self.maxlen)
+        self._latest = kept[-1] if kept else None
+
     def __len__(self):
         return len(self._items)

@@ -374,3 +374,25 @@ def test_cameras_of_different_sizes(params, rec):
     assert out['magp/points'].header.frame_id == 'cam0_optical'
     np.testing.assert_allclose(ma.pose_to_matrix(out['magp/poses'].poses[0]), np.eye(4),
                                atol=1e-6)
+
+
+def test_a_bag_loop_keeps_the_camera_info_and_depth_sent_before_its_first_image(scene, params):
+    # camera info sent once, at the start of the recording (a latched driver); on each loop
+    # it and the first depth arrive before the first image, which is what reveals the jump
+    def loop(start, n):
+        msgs = [(cam, kind, start + i * 2 * MS, make(scene, i, start + i * 2 * MS))
+                for i, cam in enumerate(('left', 'right'))
+                for kind, make in (('camera_info', info), ('depth', depth_mm))]
+        return msgs + frames(scene, n, info_for=(), start=start)
+    asm = InputAssembler(params)
+    first = feed(asm, loop(T0, 20))
+    again = feed(asm, loop(T0, 3)) + asm.flush()
+    assert asm.resets == 1
+    after = [s for s in again if s.stamp_ns < T0 + 1_000_000_000][-3:]
+    assert [s.stamp_ns for s in after] == [T0 + k * 100 * MS for k in range(3)]
+    for s in first[:1] + after:
+        for c in s.cameras:
+            assert c.camera_info is not None, (s.stamp_ns, c.name)
+            assert ma.stamp_to_ns(c.depth.header.stamp) == c.stamp_ns
+    # what came after the jump is not from the old loop: nothing stamped near its end survives
+    assert all(st <= T0 + 500 * MS for cache in asm._caches.values() for st, _ in cache._items)

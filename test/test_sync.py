@@ -360,6 +360,19 @@ def test_nearest_cache_evicts_by_arrival_so_a_loop_keeps_new_messages():
     assert len(cache) == 0 and cache.latest() is None
 
 
+def test_nearest_cache_drop_after_keeps_the_new_timeline_in_arrival_order():
+    cache = NearestCache(maxlen=4)
+    for t in (0, 1000, 1033):
+        cache.add(t * MS, f'old{t}')
+    cache.add(5 * MS, 'new5')             # looped: arrived last, stamped early
+    cache.drop_after(500 * MS)
+    assert len(cache) == 2 and cache.latest() == (5 * MS, 'new5')
+    assert cache.nearest(1000 * MS, 50 * MS) is None
+    assert cache.nearest(0, 1 * MS) == 'old0'
+    cache.drop_after(-1)
+    assert len(cache) == 0 and cache.latest() is None
+
+
 def _fmt(s, keys):
     return ' '.join(s[k][1] for k in keys)
 
