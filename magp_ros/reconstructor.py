@@ -52,17 +52,22 @@ def scale_intrinsics(K, sx, sy):
 
 def backproject(depth, K, cam_to_world):
     """depth (H,W) metres, K (3,3), cam_to_world (4,4) -> world points (H,W,3) float32; NaN
-    stays NaN. Each pixel's world ray (R K^-1 (u, v, 1), unit camera z) is built from one row and
-    one column of offsets, so the only full-size work is one multiply and one add."""
+    stays NaN. Each world coordinate is (R K^-1 (u, v, 1))_j z + t_j, its ray built from one row
+    and one column of offsets; computed per coordinate on contiguous (H,W) planes, since numpy's
+    loops over a trailing axis of 3 run ~4x slower."""
     h, w = depth.shape
     R = np.asarray(cam_to_world, np.float64)[:3, :3]
     t = np.asarray(cam_to_world, np.float64)[:3, 3].astype(np.float32)
-    x = ((np.arange(w) - K[0, 2]) / K[0, 0])[:, None] * R[:, 0]                 # (W,3)
-    y = ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None] * R[:, 1] + R[:, 2]       # (H,3)
-    rays = x.astype(np.float32)[None] + y.astype(np.float32)[:, None]           # (H,W,3)
-    rays *= np.asarray(depth, np.float32)[..., None]
-    rays += t
-    return rays
+    x = (np.arange(w) - K[0, 2]) / K[0, 0]
+    y = (np.arange(h) - K[1, 2]) / K[1, 1]
+    z = np.asarray(depth, np.float32)
+    out = np.empty((h, w, 3), np.float32)
+    for j in range(3):
+        plane = (x * R[j, 0]).astype(np.float32)[None] + (y * R[j, 1] + R[j, 2]).astype(np.float32)[:, None]
+        plane *= z
+        plane += t[j]
+        out[..., j] = plane
+    return out
 
 
 def _float_array(x, i, name, dtype=np.float64):

@@ -42,3 +42,25 @@ def test_box_gradient_equals_the_2d_avg_pool():
     (g,) = torch.autograd.grad((ps.box(x) * w).sum(), x)
     (g_ref,) = torch.autograd.grad((box_reference(x, 5) * w).sum(), x)
     torch.testing.assert_close(g, g_ref, rtol=1e-5, atol=1e-6)
+
+
+def test_backproject_equals_the_pinhole_definition():
+    import numpy as np
+    from magp_ros.reconstructor import backproject
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    T = np.eye(4)
+    T[:3, :3] = q * np.sign(np.linalg.det(q))
+    T[:3, 3] = (0.4, -2.0, 1.5)
+    K = np.array([[310.0, 0, 161.3], [0, 305.0, 118.9], [0, 0, 1]])
+    for depth in (rng.uniform(0.3, 8.0, (120, 160)).astype(np.float32),
+                  rng.uniform(0.3, 8.0, (240, 320)).astype(np.float32)[::2, ::3]):   # a strided view
+        depth[5, 7] = np.nan
+        h, w = depth.shape
+        v, u = np.mgrid[0:h, 0:w]
+        rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T          # (H,W,3) camera
+        ref = (rays * depth[..., None].astype(np.float64)) @ T[:3, :3].T + T[:3, 3]
+        got = backproject(depth, K, T)
+        assert got.shape == (h, w, 3) and got.dtype == np.float32
+        assert np.isnan(got[5, 7]).all()
+        np.testing.assert_allclose(got, ref, rtol=2e-6, atol=2e-6 * np.nanmax(np.abs(ref)))
