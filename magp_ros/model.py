@@ -527,30 +527,34 @@ class MAGP(nn.Module):
         s, mode, ref = metric_scale(cam_to_world, pose_mask, depth, dmask, cfg)
         sv = s.view(b, 1, 1, 1)
 
-        # poses in the reference frame, translations in units of s
-        T_rel = relative_poses(cam_to_world, ref)
-        T_rel = torch.where(pose_mask[..., None, None], T_rel, torch.eye(4, device=dev).expand_as(T_rel))
-        T_rel = torch.cat([T_rel[..., :3, :3], T_rel[..., :3, 3:] / s.view(b, 1, 1, 1)], -1)
-        T_rel = torch.cat([T_rel, torch.tensor([0, 0, 0, 1.0], device=dev).expand(b, v, 1, 4)], -2)
-        K = torch.where(k_mask[..., None, None], K, torch.eye(3, device=dev).expand_as(K))
-        size = torch.tensor([W, H, 1.0], device=dev)
-        K_n = K / size.view(3, 1)                                               # rows / (W, H, 1)
+        # geometry in fp32 even under bf16 autocast, as in training: autocast would run these
+        # matmuls in bf16 and round the poses the plane sweep warps with to 3 digits
+        with torch.autocast(dev.type, enabled=False):
+            # poses in the reference frame, translations in units of s
+            T_rel = relative_poses(cam_to_world, ref)
+            T_rel = torch.where(pose_mask[..., None, None], T_rel, torch.eye(4, device=dev).expand_as(T_rel))
+            T_rel = torch.cat([T_rel[..., :3, :3], T_rel[..., :3, 3:] / s.view(b, 1, 1, 1)], -1)
+            T_rel = torch.cat([T_rel, torch.tensor([0, 0, 0, 1.0], device=dev).expand(b, v, 1, 4)], -2)
+            K = torch.where(k_mask[..., None, None], K, torch.eye(3, device=dev).expand_as(K))
+            size = torch.tensor([W, H, 1.0], device=dev)
+            K_n = K / size.view(3, 1)                                           # rows / (W, H, 1)
+
+            # per-patch rays: direction and Plücker moment in the reference frame
+            uv = pixel_grid(hp, wp, p, dev).reshape(-1, 2)
+            pix = torch.cat([uv, torch.ones_like(uv[:, :1])], -1)              # (N,3)
+            dirs = F.normalize(pix @ torch.linalg.inv(K).transpose(-1, -2), dim=-1)  # (B,V,N,3) cam
+            R_rel, t_rel = T_rel[..., :3, :3], T_rel[..., :3, 3]
+            pm = pose_mask[..., None, None].float()
+            dirs_ref = dirs @ R_rel.transpose(-1, -2)
+            dirs_w = dirs_ref * pm + dirs * (1 - pm)
+            moment = torch.cross(t_rel[:, :, None].expand_as(dirs_w), dirs_w, dim=-1) * pm
+            km = k_mask[..., None, None].float()
+            rays = torch.cat([dirs_w * km, moment * km, km.expand(b, v, hp * wp, 1), pm.expand(b, v, hp * wp, 1)], -1)
 
         # ---- tokens: image patches + position + rays + depth + plane sweep + scale mode
         x = (images - self.rgb_mean) / self.rgb_std
         tok = self.patch_embed(x.flatten(0, 1)).view(b, v, hp * wp, -1)
         tok = tok + sincos_2d(hp, wp, cfg.dim, dev)
-
-        uv = pixel_grid(hp, wp, p, dev).reshape(-1, 2)
-        pix = torch.cat([uv, torch.ones_like(uv[:, :1])], -1)                  # (N,3)
-        dirs = F.normalize(pix @ torch.linalg.inv(K).transpose(-1, -2), dim=-1)  # (B,V,N,3) cam
-        R_rel, t_rel = T_rel[..., :3, :3], T_rel[..., :3, 3]
-        pm = pose_mask[..., None, None].float()
-        dirs_ref = dirs @ R_rel.transpose(-1, -2)
-        dirs_w = dirs_ref * pm + dirs * (1 - pm)
-        moment = torch.cross(t_rel[:, :, None].expand_as(dirs_w), dirs_w, dim=-1) * pm
-        km = k_mask[..., None, None].float()
-        rays = torch.cat([dirs_w * km, moment * km, km.expand(b, v, hp * wp, 1), pm.expand(b, v, hp * wp, 1)], -1)
         cam_tok, ray_tok = self.camera_encoder(K_n, R_rel, t_rel, k_mask, pose_mask, rays)
         has_cam = (k_mask | pose_mask)[..., None]
         cam_tok = torch.where(has_cam, cam_tok, self.camera_placeholder.expand_as(cam_tok))

@@ -235,3 +235,16 @@ def test_reconstructor_keeps_working_in_a_forked_child(rec, scene):
             os._exit(code)
     _, status = os.waitpid(pid, 0)
     assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, status
+
+
+def test_bf16_inference_keeps_the_geometry_in_fp32():
+    # Two views with K and poses and no depth, where triangulation finds nothing and the plane
+    # sweep sets the scale. bf16 autocast used to round the relative poses the sweep warps with,
+    # and this scene's depth then came out 12 % (median) away from the fp32 network's.
+    s = sample_views(103, 2, 280, 280, "tabletop")
+    kw = dict(K=list(s["K"]), cam_to_world=list(s["cam_to_world"]))
+    a = Reconstructor(num_threads=1, bf16=False)(list(s["rgb"]), **kw)
+    b = Reconstructor(num_threads=1, bf16=True)(list(s["rgb"]), **kw)
+    assert a["rig_points"] == {} and b["rig_points"] == {}   # the sweep path, as intended
+    rel = np.abs(b["depth"] / a["depth"] - 1)
+    assert np.median(rel) < 0.005 and rel.max() < 0.03, (np.median(rel), rel.max())
