@@ -430,9 +430,14 @@ class Reconstructor:
                     Pm[i], Qm[i] = pm, qm
                     full.append(i)
         # the full-resolution priors are not needed before the network's output: filled on a
-        # helper thread while it runs (OpenCV and numpy release the GIL). With one model thread,
-        # as magp_node runs it, a 2-view 640x480 RGB-D call takes 50 ms instead of 57
-        pending = self._prior_pool().submit(lambda: {i: depth_prior(D_in[i])[0] for i in full}) if full else None
+        # helper thread while it runs (OpenCV and numpy release the GIL) when the network leaves
+        # a core free. With one model thread, as magp_node runs it, a 2-view 640x480 RGB-D call
+        # takes 50 ms instead of 57; with a thread on every core the helper only stalls the
+        # network's OpenMP team (46 -> 53 ms), so then they are filled after it
+        fill_full = lambda: {i: depth_prior(D_in[i])[0] for i in full}  # noqa: E731
+        pending = None
+        if full and torch.get_num_threads() < (os.cpu_count() or 1):
+            pending = self._prior_pool().submit(fill_full)
         k_mask = np.array([k is not None for k in K_in])
         p_mask = np.array([t is not None for t in T_in])
 
@@ -453,7 +458,7 @@ class Reconstructor:
         # where depth was given, the network's correction to the prior is upsampled and applied
         # to the full-resolution prior, so the output keeps the detail of every measurement
         # (views whose given depth is valid everywhere are that depth: nothing to compute)
-        priors = pending.result() if pending is not None else {}
+        priors = pending.result() if pending is not None else fill_full()
         priors = [priors.get(i) for i in range(v)]
         dense = [d is not None and bool(np.isfinite(d).all()) for d in D_in]
         rest = [i for i in range(v) if not dense[i]]
