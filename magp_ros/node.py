@@ -212,7 +212,7 @@ class MagpNode(Node):
                     else:
                         self.sets_skipped += 1
 
-    def _run(self, input_set, sync_s, queue_s, arrival_s=0.0):
+    def _run(self, input_set, sync_s, queue_s, arrival_s):
         """Process and publish one set; True if published, False if skipped."""
         try:
             result = self.pipeline.process(input_set)
