@@ -199,10 +199,11 @@ def depth_to_model(d, w, h):
     return out
 
 
-def rig_depth(images, K, T, D):
+def rig_depth(images, K, T, D, cache=None):
     """{view: (sparse depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
     that have K and a pose but no depth, when another view is posed: features triangulated
-    against the rig and depth carried in from posed depth views (`magp_ros.triangulate`)."""
+    against the rig and depth carried in from posed depth views (`magp_ros.triangulate`;
+    `cache` as for its `metric_evidence`)."""
     from magp_ros import triangulate as tri
 
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
@@ -210,7 +211,7 @@ def rig_depth(images, K, T, D):
     if len(posed) < 2 or not need:
         return {}
     out = {}
-    for i, (uv, z) in tri.metric_evidence(images, K, T, D, need).items():
+    for i, (uv, z) in tri.metric_evidence(images, K, T, D, need, cache).items():
         keep = tri.neighbour_consistent(uv, z)
         uv, z = uv[keep], z[keep]
         if len(z) < tri.MIN_POINTS:
@@ -346,8 +347,9 @@ class Reconstructor:
         k_mask = np.array([k is not None for k in K_in])
         p_mask = np.array([t is not None for t in T_in])
         rig_points = {}
+        tri_cache = {}      # features and grey images, shared by both rig triangulations
         if self.triangulate:
-            rig_points = rig_depth(images, K_in, T_in, D_in)
+            rig_points = rig_depth(images, K_in, T_in, D_in, cache=tri_cache)
             D_in = [rig_points[i][0] if i in rig_points else D_in[i] for i in range(v)]
         net = self._infer(images, K_in, T_in, D_in, (h0, w0))
         K_out, T_out, ref = net["K"], net["cam_to_world"], net["ref"]
@@ -356,7 +358,8 @@ class Reconstructor:
             # views posed by matching can be triangulated like a given rig (in the unit of the
             # matched translations): their depth from those poses, then the network once more
             # with it; poses and intrinsics stay the ones the depth was triangulated with
-            extra = {i: r for i, r in rig_depth(images, list(K_out), list(T_out), D_in).items() if i not in rig_points}
+            # (views with rig points have depth now: only the newly posed ones are triangulated)
+            extra = rig_depth(images, list(K_out), list(T_out), D_in, cache=tri_cache)
             if extra:
                 rig_points.update(extra)
                 D_in = [extra[i][0] if i in extra else D_in[i] for i in range(v)]

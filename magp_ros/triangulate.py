@@ -232,12 +232,14 @@ def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, n=TRANSFER_POINTS, seed
     return uv[ok], zi[ok]
 
 
-def metric_evidence(images, K, T, depth, views):
+def metric_evidence(images, K, T, depth, views, cache=None):
     """For each view index in `views` (posed, with K, without depth): (pixels (M,2), metric depth
     (M,)) triangulated against every other posed view, plus depth carried in from posed depth
-    views. K, T, depth: per-view lists with None where not given."""
+    views. K, T, depth: per-view lists with None where not given. `cache`: a dict kept between
+    calls on the same images, so their features and grey images are computed once."""
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
-    feats, greys = {}, {}
+    cache = {} if cache is None else cache
+    feats, greys = cache.setdefault('feats', {}), cache.setdefault('greys', {})
     out = {}
     for i in views:
         uv_all, z_all = [], []
