@@ -143,6 +143,8 @@ def test_diagnostics(rig, scene):
     assert level == 0, message  # OK
     assert float(values['output rate (Hz)']) > 0.5
     assert 0 < float(values['latency p50 (ms)']) < 2000
+    # stamp -> last image in: part of the latency, before the node could do anything
+    assert 0 <= float(values['stage arrival p50 (ms)']) < float(values['latency p50 (ms)'])
     for cam in CAMERAS:
         for topic in ('image_raw', 'camera_info', 'depth/image_raw'):
             assert float(values[f'input rate /{cam}/{topic} (Hz)']) > 5
