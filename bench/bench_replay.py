@@ -1,18 +1,20 @@
 """magp_replay end to end on a 2-camera 640x480 RGB-D bag: sets/s and memory over the bag.
 
-    python bench/bench_replay.py [--sets 120] [--short 40] [--threads 0] [--device cpu]
-                                 [--json out.json]
+    python bench/bench_replay.py [--sets 120] [--short 40] [--threads 0] [--jobs 0]
+                                 [--device cpu] [--compression zstd] [--json out.json]
 
 Builds a rosbag2 mcap bag (zstd chunks, like the sample bags) of two static cameras of a
 synthetic tabletop at 15 Hz: rgb8, 16UC1 depth (mm, realistic holes) and camera info, the
 second camera 3 ms after the first; extrinsics given. Frames cycle through a few sensor-noise
 draws, so reading and decoding cost what a real bag costs. Then runs magp_replay's `replay`
 (read, decode, sync, model, build messages, serialise, mcap write) in a fresh process per
-bag length, sampling its RSS every 0.2 s:
+run, with the worker processes magp_replay uses for a long bag (--jobs), sampling the RSS
+of the replay and its workers every 0.2 s:
 
-- sets/s over the processing loop (model loading and summary excluded) and wall time,
-- the share of each stage (decode, model, backproject, serialise, write; 'read+sync' is the
-  rest of the loop),
+- sets/s over the processing loop (model loading and summary excluded) and wall time, and
+  the same long bag in one process (--jobs 1) for the ratio,
+- ms per set of each stage (decode, model, backproject, serialise, write; in one process
+  'read+sync' is the rest of the loop; with workers the stages run side by side),
 - the highest RSS over the middle third of the sets vs over the last third (after the
   allocator has warmed up), and the peak, for the --short and the --sets bag: memory is
   flat when neither grows with the bag's length.
@@ -109,7 +111,9 @@ def worker(args):
     tmp = pathlib.Path(args.tmp)
     bag = tmp / f'bag{args.worker_sets}'
     t = time.perf_counter()
-    params = make_bag(bag, args.worker_sets)
+    params = pathlib.Path(str(bag) + '.yaml')
+    if not params.exists():          # a later run on the same bag length reads the same bag
+        params = make_bag(bag, args.worker_sets)
     make_s = time.perf_counter() - t
     bag_mb = sum(p.stat().st_size for p in bag.iterdir()) / 1e6
 
@@ -118,9 +122,19 @@ def worker(args):
     stop = threading.Event()
     progress = {'n': 0}
 
+    def rss_mb():
+        # the replay's worker processes too (--jobs)
+        total = proc.memory_info().rss
+        for child in proc.children(recursive=True):
+            try:
+                total += child.memory_info().rss
+            except psutil.Error:
+                pass
+        return total / 2**20
+
     def sample():
         while not stop.is_set():
-            samples.append((time.perf_counter(), proc.memory_info().rss / 2**20, progress['n']))
+            samples.append((time.perf_counter(), rss_mb(), progress['n']))
             stop.wait(0.2)
 
     # Count processed sets as they are written (the replay runs in this thread).
@@ -131,12 +145,20 @@ def worker(args):
             progress['n'] += 1
         return orig_write(self, topic, msg, log_ns)
 
+    orig_write_raw = replay.BagOutput.write_raw
+
+    def counting_write_raw(self, topic, *a, **k):          # --jobs > 1 writes CDR bytes
+        if topic == '/magp/poses':
+            progress['n'] += 1
+        return orig_write_raw(self, topic, *a, **k)
+
     replay.BagOutput.write = counting_write
+    replay.BagOutput.write_raw = counting_write_raw
     th = threading.Thread(target=sample, daemon=True)
     th.start()
-    argv = [str(bag), '-o', str(tmp / f'out{args.worker_sets}'), '--params-file', str(params),
+    argv = [str(bag), '-o', str(tmp / f'out{args.worker_sets}'), '--overwrite', '--params-file', str(params),
             '-q', '-p', f'num_threads={args.threads}', '-p', f'device={args.device}',
-            '--compression', args.compression]
+            '--compression', args.compression, '--jobs', str(args.jobs)]
     status, stats = replay.replay(replay.build_parser().parse_args(argv))
     stop.set()
     th.join()
@@ -151,7 +173,8 @@ def worker(args):
         'timings_s': stats['timings_s'], 'output_mb': stats['output_bytes'] / 1e6,
         'rss_mid_third_mb': max(mid) if mid else None,
         'rss_last_third_mb': max(last) if last else None,
-        'rss_peak_mb': bu.peak_rss_mb(),
+        'rss_peak_mb': max(bu.peak_rss_mb(), max((r for _, r, _ in samples), default=0)),
+        'jobs': stats.get('jobs', 1),
         'rss_samples': [(round(t - samples[0][0], 2), round(r, 1), k) for t, r, k in samples],
     }
     print(json.dumps(rec))
@@ -162,6 +185,9 @@ def main():
     ap.add_argument('--sets', type=int, default=120, help='sets in the long bag')
     ap.add_argument('--short', type=int, default=40, help='sets in the short bag')
     ap.add_argument('--threads', type=int, default=0, help='torch threads (0 = default)')
+    ap.add_argument('--jobs', type=int, default=0,
+                    help='magp_replay --jobs (0 = its default for a long bag); the long bag '
+                         'also runs with 1')
     ap.add_argument('--device', default='cpu')
     ap.add_argument('--compression', choices=('zstd', 'none'), default='zstd',
                     help='output chunk compression (magp_replay --compression)')
@@ -172,32 +198,44 @@ def main():
     if args.worker_sets:
         return worker(args)
 
+    if args.jobs == 0:
+        # what magp_replay picks for a long recording (its default for bags of 150+ sets)
+        from magp_ros.workers import auto_jobs
+        args.jobs = auto_jobs(args.device, 10**6)
     load = bu.other_load()
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for n in (args.short, args.sets):
-            runs[n] = bu.run_worker(HERE, ['--worker-sets', str(n), '--tmp', tmp, '--threads',
-                                           str(args.threads), '--device', args.device,
-                                           '--compression', args.compression],
-                                    timeout=3600)
+        # (bag length, --jobs): the default, then one process on the same long bag
+        for key in ((args.short, args.jobs), (args.sets, args.jobs), (args.sets, 1)):
+            n, jobs = key
+            runs[key] = bu.run_worker(HERE, ['--worker-sets', str(n), '--tmp', tmp, '--threads',
+                                             str(args.threads), '--device', args.device,
+                                             '--compression', args.compression,
+                                             '--jobs', str(jobs)], timeout=3600)
     load_after = bu.other_load()
     label = bu.load_label(load if load['other_cores_busy'] >= load_after['other_cores_busy']
                           else load_after)
-    long, short = runs[args.sets], runs[args.short]
+    long, short, single = runs[args.sets, args.jobs], runs[args.short, args.jobs], runs[args.sets, 1]
     busy = long['timings_s']
-    stages = dict(busy)
-    stages['read+sync'] = max(0.0, long['loop_s'] - sum(busy.values()))
-    share = {k: round(100 * v / long['loop_s'], 1) for k, v in stages.items()}
+    n_long = max(1, long['sets'])
+    # per set, ms: in the workers' processes when there are several (they overlap, so they
+    # add up to more than the loop); 'read+sync' only for one process
+    stage_ms = {k: round(1000 * v / n_long, 1) for k, v in busy.items()}
+    if long['jobs'] == 1:
+        stage_ms['read+sync'] = round(1000 * max(0.0, long['loop_s'] - sum(busy.values())) / n_long, 1)
+    share = stage_ms
     growth_long = long['rss_last_third_mb'] - long['rss_mid_third_mb']
     peak_diff = long['rss_peak_mb'] - short['rss_peak_mb']
     rate = long['sets_per_s']
     print(f'magp_replay, 2 cameras {W}x{H} RGB-D, {args.sets} sets, device {args.device}, '
-          f'output compression {args.compression} [{label}]')
-    print(f'  sets/s (loop)          {rate:.2f}  (target >= 15)')
-    print(f'  wall                   {long["wall_s"]:.1f} s (loop {long["loop_s"]:.1f} s)')
-    print('  time per stage         ' + ', '.join(f'{k} {v}%' for k, v in share.items()))
-    print(f'  per set                {1000 * long["loop_s"] / max(1, long["sets"]):.0f} ms; '
-          f'without the model {1000 * (long["loop_s"] - busy.get("model", 0)) / max(1, long["sets"]):.0f} ms')
+          f'output compression {args.compression}, {long["jobs"]} process(es) [{label}]')
+    print(f'  sets/s (loop)          {rate:.2f}  (target >= 15); 1 process {single["sets_per_s"]:.2f} '
+          f'({rate / max(1e-9, single["sets_per_s"]):.2f}x)')
+    print(f'  wall                   {long["wall_s"]:.1f} s (loop {long["loop_s"]:.1f} s); 1 process '
+          f'{single["wall_s"]:.1f} s')
+    print('  ms per set per stage   ' + ', '.join(f'{k} {v}' for k, v in stage_ms.items())
+          + (' (in the workers, side by side)' if long['jobs'] > 1 else ''))
+    print(f'  per set                {1000 * long["loop_s"] / n_long:.0f} ms of loop')
     print(f'  input bag              {long["bag_mb"]:.0f} MB; output {long["output_mb"]:.0f} MB')
     print(f'  RSS {args.sets} sets       max over sets 1/3-2/3 {long["rss_mid_third_mb"]:.0f} MB, '
           f'over the last third {long["rss_last_third_mb"]:.0f} MB (growth {growth_long:+.0f} '
@@ -208,16 +246,17 @@ def main():
     figures = [
         bu.figure('replay sets/s, 2x640x480 RGB-D', round(rate, 2), 'sets/s', '>= 15',
                   rate >= 15, label),
-        bu.figure('replay ms per set without the model',
-                  round(1000 * (long['loop_s'] - busy.get('model', 0)) / max(1, long['sets'])),
-                  'ms', None, None, 'read, decode, sync, build, serialise, write'),
+        bu.figure('replay sets/s, one process', round(single['sets_per_s'], 2), 'sets/s', None,
+                  None, f'--jobs 1, same bag; {long["jobs"]} processes: '
+                        f'{rate / max(1e-9, single["sets_per_s"]):.2f}x'),
         bu.figure('replay RSS growth over the bag', round(growth_long), 'MB', '~0 (flat)',
                   flat, f'{args.sets} sets; peak {args.sets} vs {args.short} sets: '
                         f'{peak_diff:+.0f} MB'),
     ]
     result = {'name': 'replay', 'figures': figures, 'load': {'before': load, 'after': load_after},
               'machine': bu.machine_info(),
-              'details': {'short': short, 'long': long, 'stage_share_percent': share}}
+              'details': {'short': short, 'long': long, 'one_process': single,
+                          'stage_ms_per_set': share}}
     if args.json:
         bu.write_json(args.json, result)
     return 0

@@ -223,6 +223,11 @@ class Params:
         kw['extrinsics'] = types.MappingProxyType(checked)
         return cls(ignored=tuple(ignored), **kw)
 
+    def __reduce__(self):
+        # the read-only extrinsics mapping does not pickle (replay workers): rebuilt from the
+        # flat values, which validates them again
+        return Params.from_dict, (self.to_dict(), self.ignored)
+
     # -- derived values -----------------------------------------------------------------------
 
     @property

@@ -81,6 +81,9 @@ class SkippedSet(ValueError):
         self.problems = list(problems)
         super().__init__('; '.join(str(p) for p in self.problems))
 
+    def __reduce__(self):            # rebuilt from its problems (it crosses replay workers)
+        return SkippedSet, (self.problems,)
+
 
 @dataclass
 class CameraInput:

@@ -425,3 +425,61 @@ def test_input_is_read_only_and_unchanged(tmp_path, capsys):
         assert status == 0, err
         assert tree_hashes(bag) == before  # no byte changed, no file (journal, index) added
         bag.chmod(0o755)
+
+
+# -- worker processes (--jobs) ------------------------------------------------------------------
+
+def _raw_messages(path):
+    """[(topic, log_ns, CDR bytes)] in file order."""
+    from rosbags.highlevel import AnyReader
+    with AnyReader([pathlib.Path(path)]) as r:
+        return [(c.topic, t, bytes(raw)) for c, t, raw in r.messages()]
+
+
+def _summary(stdout):
+    keep = ('sets found', 'processed', 'skipped', 'input problems')
+    return [line.strip() for line in stdout.splitlines() if line.strip().startswith(keep)]
+
+
+@pytest.fixture(scope='module')
+def bag_with_a_bad_frame(tmp_path_factory):
+    """Six two-camera sets at 10 Hz; the left image of the third one has an unknown encoding
+    (the pipeline skips that set)."""
+    import msg_adapters as ma
+    from test_fuzz_replay import TS, frame_ns, messages, write_mcap
+    msgs = []
+    for log_ns, topic, msgtype, cdr in messages():
+        if topic == '/left/image_raw' and log_ns == frame_ns(2, 0) + 1_000_000:
+            img = TS.deserialize_cdr(cdr, msgtype)
+            img.encoding = 'bayer_zz42'
+            cdr = TS.serialize_cdr(img, msgtype)
+        msgs.append((log_ns, topic, msgtype, cdr))
+    assert ma  # the helpers' adapters are the package's
+    return write_mcap(tmp_path_factory.mktemp('bad') / 'bag.mcap', msgs)
+
+
+@pytest.mark.parametrize('extra', [[], ['--max-sets', 3], ['-p', 'max_rate=5']],
+                         ids=['all', 'max-sets', 'max-rate'])
+def test_worker_processes_write_the_same_bag(tmp_path, capsys, bag_with_a_bad_frame, extra):
+    """--jobs 2 runs the sets in two worker processes: the output is the same messages, byte
+    for byte and in the same order, as one process writes, and --max-sets, max_rate and a set
+    the pipeline skips are counted the same."""
+    runs = {}
+    for jobs in (1, 2):
+        out = tmp_path / f'out{jobs}'
+        status, stdout, err = run(capsys, bag_with_a_bad_frame, '-o', out, '--jobs', jobs, *extra)
+        assert status == 0, err
+        assert ('2 worker processes' in stdout) == (jobs == 2)
+        runs[jobs] = (_raw_messages(out), _summary(stdout))
+    (msgs1, summary1), (msgs2, summary2) = runs[1], runs[2]
+    assert summary2 == summary1
+    assert [m[:2] for m in msgs2] == [m[:2] for m in msgs1]
+    assert msgs2 == msgs1
+    processed = {'all': 5, 'max-sets': 3, 'max-rate': 3}[
+        'all' if not extra else 'max-sets' if extra[0] == '--max-sets' else 'max-rate']
+    assert sum(t == '/magp/poses' for t, _, _ in msgs1) == processed
+    skipped = next(line for line in summary1 if line.startswith('skipped'))
+    assert '1 image' in skipped or skipped == 'skipped          1', summary1
+    if extra and extra[0] == '-p':
+        # sets 0, 3 and 5 are taken: the skipped bad set 2 does not restart the 200 ms period
+        assert skipped == 'skipped          3 (2 max_rate, 1 image)', summary1

@@ -68,6 +68,64 @@ def test_killed_run_leaves_only_a_marked_temp_dir(start_executable, tmp_path):
     assert (out / 'metadata.yaml').exists() and not tmp.exists()
 
 
+ROOM = ROOT / 'bags' / 'room_rgb_3cam'   # RGB only: triangulation makes each set take ~1 s
+
+
+def _workers(proc):
+    import psutil
+    out = []
+    for p in psutil.Process(proc.pid).children(recursive=True):
+        try:
+            if 'spawn_main' in ' '.join(p.cmdline()):
+                out.append(p)
+        except psutil.Error:        # exited meanwhile
+            pass
+    return out
+
+
+def _gone(procs, timeout=30):
+    import psutil
+    _, alive = psutil.wait_procs(procs, timeout=timeout)
+    return not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
+
+
+def _room_with_workers(start_executable, out):
+    proc = start_executable('magp_replay', ROOM, '-o', out, '--jobs', '2', *FAST)
+    _wait_for(lambda: len(_workers(proc)) == 2, 120, proc, 'two workers started')
+    _wait_for(_started_writing(out.parent), 200, proc, 'the first sets were written')
+    return proc, _workers(proc)
+
+
+def test_interrupt_with_workers_stops_them_and_removes_the_output(start_executable, tmp_path):
+    out = tmp_path / 'out'
+    proc, kids = _room_with_workers(start_executable, out)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130, proc.read_log()
+    assert 'interrupted' in proc.read_log() and 'Traceback' not in proc.read_log()
+    assert _gone(kids), 'worker processes outlived the replay'
+    assert not out.exists() and not (tmp_path / 'out.incomplete').exists()
+
+
+def test_a_worker_dying_fails_the_run_cleanly(start_executable, tmp_path):
+    out = tmp_path / 'out'
+    proc, kids = _room_with_workers(start_executable, out)
+    kids[0].kill()                                      # e.g. the kernel's OOM killer
+    assert proc.wait(timeout=120) == 1, proc.read_log()
+    log = proc.read_log()
+    assert 'a worker process died' in log and 'Traceback' not in log, log
+    assert _gone(kids), 'the other worker outlived the replay'
+    assert not out.exists() and not (tmp_path / 'out.incomplete').exists()
+
+
+def test_workers_of_a_killed_run_exit(start_executable, tmp_path):
+    out = tmp_path / 'out'
+    proc, kids = _room_with_workers(start_executable, out)
+    proc.kill()                                         # no chance to stop them
+    proc.wait(timeout=30)
+    assert _gone(kids, timeout=20), 'worker processes outlived a killed replay'
+    assert not out.exists() and (tmp_path / 'out.incomplete' / 'INCOMPLETE').exists()
+
+
 @pytest.mark.xfail(strict=False, reason=(
     'timing-sensitive: the first /clock stamp received was 136 ms after the expected one in a '
     'clean-clone run; see the closing note of this session'))

@@ -1,0 +1,155 @@
+"""`Pipeline.process` in worker processes, for the offline replay: sets side by side, in order.
+
+A recorded bag has its sets in hand, so they need not wait for each other as the live node's
+do. On 2 cores one process with one model thread runs about 16-19 Reconstructor calls a
+second (2x640x480 RGB-D); two such processes run 28-33 together, where a second model thread
+in one process stalls on the OpenMP team (see `pipeline.default_threads`). The workers run
+the same `Pipeline` on the same `InputSet`s as the node; only the set-to-outputs step moves.
+
+Workers are spawned, not forked: a fork of a process that has run torch inherits its thread
+pools without their threads. Messages cross as CDR bytes (a bag's message classes are made at
+run time and do not pickle); both sides use the same typestore.
+"""
+from __future__ import annotations
+
+import collections
+import concurrent.futures
+import dataclasses
+import multiprocessing
+import os
+import signal
+import threading
+import time
+from concurrent.futures.process import BrokenProcessPool  # noqa: F401 - for callers
+
+# Fewer sets than this: one process. Starting the workers costs ~2 s of wall time more than
+# loading the model in-process, and they save ~25 ms a set (2x640x480 RGB-D).
+MIN_SETS = 150
+
+_pipeline = None  # this worker's Pipeline
+_ts = None        # and its typestore
+
+
+def auto_jobs(device, n_sets, cores=None):
+    """Processes for `--jobs 0`: 2 on a CPU with 2+ cores for a bag of MIN_SETS sets or more,
+    else 1 (one GPU is best fed by one process)."""
+    cores = cores or os.cpu_count() or 1
+    if not str(device).startswith('cpu') or cores < 2 or n_sets < MIN_SETS:
+        return 1
+    return 2
+
+
+def worker_threads(num_threads, jobs, cores=None):
+    """Model threads per worker: `num_threads` if set, else the cores but one shared out (at
+    least one each)."""
+    if num_threads > 0:
+        return num_threads
+    cores = cores or os.cpu_count() or 1
+    return max(1, (cores - 1) // jobs)
+
+
+def _to_wire(ts, msg):
+    return None if msg is None else (msg.__msgtype__, bytes(ts.serialize_cdr(msg, msg.__msgtype__)))
+
+
+def _from_wire(ts, wire):
+    return None if wire is None else ts.deserialize_cdr(wire[1], wire[0])
+
+
+def _map_set(input_set, f):
+    return dataclasses.replace(input_set, cameras=[
+        dataclasses.replace(c, image=f(c.image), camera_info=f(c.camera_info), depth=f(c.depth))
+        for c in input_set.cameras])
+
+
+def _exit_with(parent):
+    # a parent killed outright (SIGKILL) cannot stop its workers: they would wait for work
+    # forever, holding their memory; the parent's end is seen as a new parent process id
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
+
+
+def _init(params, typestore_factory, parent):
+    # Ctrl-C reaches the whole process group: the parent handles it and stops the workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with, args=(parent,), daemon=True).start()
+    global _pipeline, _ts
+    # the cores are shared out between processes already; OpenCV's own pool would add threads
+    # that spin waiting for work (2 workers, 2 cores: 12.3 -> 13.9 sets/s, mean of 2 runs each)
+    import cv2
+    cv2.setNumThreads(1)
+    from magp_ros.pipeline import Pipeline, make_reconstructor
+    _ts = typestore_factory()
+    _pipeline = Pipeline(make_reconstructor(params), params, _ts)
+
+
+def _ready(delay):
+    time.sleep(delay)        # long enough that each worker takes one of these
+    return os.getpid(), _pipeline.rec.input_size
+
+
+def _process(wired_set):
+    result = _pipeline.process(_map_set(wired_set, lambda w: _from_wire(_ts, w)))
+    result[:] = [(topic, _to_wire(_ts, msg)) for topic, msg in result]
+    return result
+
+
+class PipelinePool:
+    """`jobs` worker processes, each with its own `Pipeline` (rosbags messages out).
+    `submit(input_set)` returns a future of `Pipeline.process`'s result (a `PipelineResult`,
+    or it raises `SkippedSet`); futures are meant to be collected in submission order.
+    `wait_ready()` returns the model's input size once every worker has loaded it."""
+
+    def __init__(self, params, jobs, typestore_factory):
+        threads = worker_threads(params.num_threads, jobs)
+        params = dataclasses.replace(params, num_threads=threads)
+        self.jobs = jobs
+        self.threads = threads
+        self._ex = concurrent.futures.ProcessPoolExecutor(
+            max_workers=jobs, mp_context=multiprocessing.get_context('spawn'),
+            initializer=_init, initargs=(params, typestore_factory, os.getpid()))
+        self._ready = [self._ex.submit(_ready, 0.3) for _ in range(jobs)]
+        self.ts = typestore_factory()
+
+    def wait_ready(self):
+        return self._ready[0].result()[1]
+
+    def submit(self, input_set):
+        return self._ex.submit(_process, _map_set(input_set, lambda m: _to_wire(self.ts, m)))
+
+    def messages(self, result):
+        """A worker's result with its messages as this process's message objects; `wire` on
+        it: (topic, msgtype, cdr) of each, for writing without serialising again."""
+        result.wire = [(topic, w[0], w[1]) for topic, w in result]
+        result[:] = [(topic, _from_wire(self.ts, w)) for topic, w in result]
+        return result
+
+    def close(self, cancel=False):
+        self._ex.shutdown(wait=True, cancel_futures=cancel)
+
+
+class InOrder:
+    """Futures in flight, at most `limit`, handed back oldest first (outputs keep the bag's
+    order and memory stays bounded)."""
+
+    def __init__(self, limit):
+        self.limit = limit
+        self._q = collections.deque()
+
+    def __len__(self):
+        return len(self._q)
+
+    def push(self, item, future):
+        self._q.append((item, future))
+
+    def full(self):
+        return len(self._q) >= self.limit
+
+    def pop(self):
+        """(item, result, exception) of the oldest future, waiting for it."""
+        item, fut = self._q.popleft()
+        try:
+            return item, fut.result(), None
+        except Exception as exc:  # noqa: BLE001 - the caller decides (SkippedSet or raise)
+            return item, None, exc
