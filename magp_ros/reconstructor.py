@@ -70,6 +70,28 @@ def backproject(depth, K, cam_to_world):
     return out
 
 
+HOLES_AT_PIXELS = 0.25  # views with at most this share of holes are corrected at the holes only
+
+
+def upsample_at(a, ys, xs, h0, w0):
+    """a (h,w) float32 bilinearly upsampled to (h0,w0) as F.interpolate(align_corners=False)
+    does it, but only at the pixels (ys, xs): float32 (N,)."""
+    h, w = a.shape
+
+    def taps(idx, n, n0):
+        # source coordinates in float32, as PyTorch's CPU kernel computes them
+        f = np.float32
+        src = np.maximum(f(n / n0) * (idx.astype(f) + f(0.5)) - f(0.5), f(0))
+        i0 = np.minimum(src.astype(np.int64), n - 1)
+        return i0, np.minimum(i0 + 1, n - 1), src - i0.astype(f)
+
+    y0, y1, wy = taps(ys, h, h0)
+    x0, x1, wx = taps(xs, w, w0)
+    top = a[y0, x0] * (1 - wx) + a[y0, x1] * wx
+    bottom = a[y1, x0] * (1 - wx) + a[y1, x1] * wx
+    return top * (1 - wy) + bottom * wy
+
+
 def _float_array(x, i, name, dtype=np.float64):
     try:
         return np.asarray(x, dtype=dtype)
@@ -463,12 +485,22 @@ class Reconstructor:
         # (views whose given depth is valid everywhere are that depth: nothing to compute)
         priors = pending.result() if pending is not None else fill_full()
         priors = [priors.get(i) for i in range(v)]
-        dense = [d is not None and bool(np.isfinite(d).all()) for d in D_in]
-        rest = [i for i in range(v) if not dense[i]]
+        holes = [None if d is None else ~np.isfinite(d) for d in D_in]
+        n_holes = [0 if m is None else int(np.count_nonzero(m)) for m in holes]
+        # views with a few holes (a depth camera's) get the correction at their holes only:
+        # the rest of the view is the given depth
+        few = [priors[i] is not None and 0 < n_holes[i] <= HOLES_AT_PIXELS * h0 * w0 for i in range(v)]
+        rest = [i for i in range(v) if not few[i] and not (holes[i] is not None and n_holes[i] == 0)]
         depth_out = np.empty((v, h0, w0), np.float32)
         for i in range(v):
-            if dense[i]:
+            if D_in[i] is not None and i not in rest:
                 depth_out[i] = D_in[i]
+            if few[i]:
+                idx = np.flatnonzero(holes[i])          # (2x faster than a 2-D nonzero)
+                ys, xs = np.divmod(idx, w0)
+                corr = (logd[i] - torch.log(torch.from_numpy(Pm[i]).clamp(min=1e-6) / s)).cpu().numpy()
+                p = np.maximum(priors[i].reshape(-1)[idx], np.float32(1e-6 * s))
+                depth_out[i].reshape(-1)[idx] = p * np.exp(upsample_at(corr, ys, xs, h0, w0))
         if rest:
             lg = logd[rest]
             for k, i in enumerate(rest):
@@ -483,7 +515,7 @@ class Reconstructor:
         conf = conf.cpu().numpy().astype(np.float32)
         for i in rest:
             if D_in[i] is not None:
-                np.copyto(depth_out[i], D_in[i], where=np.isfinite(D_in[i]))
+                np.copyto(depth_out[i], D_in[i], where=~holes[i])
 
         K_pred = out["K"].float()[0].cpu().numpy().astype(np.float64)
         K_out = np.stack([K_in[i] if K_in[i] is not None else scale_intrinsics(K_pred[i], 1 / sx, 1 / sy) for i in range(v)])

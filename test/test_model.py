@@ -44,6 +44,43 @@ def test_box_gradient_equals_the_2d_avg_pool():
     torch.testing.assert_close(g, g_ref, rtol=1e-5, atol=1e-6)
 
 
+def test_upsample_at_pixels_equals_bilinear_interpolation():
+    """The hole-filling path samples the network's correction only at a depth camera's holes;
+    it must be the value the full-image upsampling gives there."""
+    import numpy as np
+    from magp_ros.reconstructor import upsample_at
+    rng = np.random.default_rng(4)
+    for (h, w), (h0, w0) in (((144, 192), (480, 640)), ((96, 128), (240, 320)), ((7, 5), (13, 29))):
+        a = rng.normal(size=(h, w)).astype(np.float32)
+        full = F.interpolate(torch.from_numpy(a)[None, None], size=(h0, w0), mode='bilinear',
+                             align_corners=False)[0, 0].numpy()
+        ys, xs = np.divmod(rng.choice(h0 * w0, min(500, h0 * w0), replace=False), w0)
+        ys, xs = np.r_[ys, 0, h0 - 1, 0, h0 - 1], np.r_[xs, 0, w0 - 1, w0 - 1, 0]   # corners too
+        # the same up to the float32 rounding of the sample coordinate (an ulp at x ~ 100 is
+        # 8e-6 px; PyTorch's vector kernel rounds some of them the other way)
+        np.testing.assert_allclose(upsample_at(a, ys, xs, h0, w0), full[ys, xs], rtol=0, atol=1e-4)
+
+
+def test_depth_camera_holes_filled_at_the_holes_only_match_the_full_image_path(monkeypatch):
+    import numpy as np
+    from magp_ros import reconstructor as R
+    from magp_ros.synth import sample_views, simulate_depth_sensor
+    s = sample_views(seed=11, n_views=2, width=320, height=240, kind='tabletop')
+    rng = np.random.default_rng(0)
+    D = [simulate_depth_sensor(s['depth'][i], s['rgb'][i], rng, 'realistic', normal=s['normal'][i],
+                               K=s['K'][i]) for i in range(2)]
+    assert 0 < np.mean(~np.isfinite(D[0])) < R.HOLES_AT_PIXELS
+    rec = R.Reconstructor(num_threads=1)
+    args = dict(K=list(s['K']), cam_to_world=list(s['cam_to_world']), depth=D, points=False)
+    at_holes = rec(list(s['rgb']), **args)
+    monkeypatch.setattr(R, 'HOLES_AT_PIXELS', 0.0)           # every view through the full path
+    full = rec(list(s['rgb']), **args)
+    np.testing.assert_allclose(at_holes['depth'], full['depth'], rtol=2e-6)
+    for i in range(2):
+        given = np.isfinite(D[i])
+        assert np.array_equal(at_holes['depth'][i][given], D[i][given])
+
+
 def test_backproject_equals_the_pinhole_definition():
     import numpy as np
     from magp_ros.reconstructor import backproject
