@@ -37,6 +37,7 @@ ROOT = os.path.dirname(BENCH)
 SUITE = [
     ("model", "MAGP forward: time, RSS, FLOPs vs the matmul ceiling, cost curve, bf16"),
     ("peer", "Depth Anything 3 Small on the same input"),
+    ("export", "ONNX Runtime and OpenVINO against eager torch (the network's parts, the call)"),
     ("adapters", "msg_adapters conversions vs plain numpy copies"),
     ("node", "magp_node end to end over DDS: rate, latency per stage"),
     ("replay", "magp_replay: sets/s on the sample bag"),
