@@ -1222,8 +1222,9 @@ def replay(args):
             if bar is not None:
                 bar.close()
             out.abort()
-            _warn(f'magp_replay: a worker process died (killed, or out of memory? --jobs 1 runs '
-                  f'without workers); removed the incomplete output {out.tmp}')
+            _warn(f'magp_replay: a worker process died (its error, if it had one, is above; '
+                  f'killed, or out of memory? --jobs 1 runs without workers); removed the '
+                  f'incomplete output {out.tmp}')
             return EXIT_DAMAGED, stats
         except BaseException:
             if bar is not None:
@@ -1438,8 +1439,8 @@ def build_parser():
     ap.add_argument('--preview', metavar='PNG', help='write a preview image of one set')
     ap.add_argument('--overwrite', action='store_true', help='replace an existing OUTPUT')
     ap.add_argument('--compression', choices=('zstd', 'none'), default='zstd',
-                    help='mcap chunk compression of OUTPUT (default zstd: about 5x smaller; '
-                         'none: faster to write)')
+                    help='mcap chunk compression of OUTPUT (default zstd, level 1: about 2x '
+                         'smaller; none: faster to write)')
     ap.add_argument('-j', '--jobs', type=int, default=0, metavar='N',
                     help='worker processes running the model side by side (default 0: 2 on a '
                          'CPU with 2+ cores for bags of 150+ sets, else 1); num_threads is then '

@@ -113,7 +113,7 @@ class PipelinePool:
         self.ts = typestore_factory()
 
     def wait_ready(self):
-        return self._ready[0].result()[1]
+        return [f.result()[1] for f in self._ready][0]
 
     def submit(self, input_set):
         return self._ex.submit(_process, _map_set(input_set, lambda m: _to_wire(self.ts, m)))
