@@ -2,7 +2,7 @@
 
     magp_replay INPUT -o OUTPUT [--params-file config/magp.yaml] [--cameras A B ...]
                 [--start SEC] [--duration SEC] [--max-sets N] [--include-inputs] [--eval]
-                [--preview PNG] [--overwrite] [-p NAME=VALUE ...]
+                [--preview PNG] [--overwrite] [--jobs N] [-p NAME=VALUE ...]
     magp_replay --play INPUT [--rate R] [--loop] [--clock] [--topics T ...]
 
 INPUT is a rosbag2 directory (sqlite3 or mcap), a single .db3 / .mcap file, or a ROS 1 .bag
