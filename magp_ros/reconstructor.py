@@ -486,14 +486,15 @@ class Reconstructor:
         priors = pending.result() if pending is not None else fill_full()
         priors = [priors.get(i) for i in range(v)]
         holes = [None if d is None else ~np.isfinite(d) for d in D_in]
-        n_holes = [0 if m is None else int(np.count_nonzero(m)) for m in holes]
+        n_holes = [None if m is None else int(np.count_nonzero(m)) for m in holes]
+        dense = [n == 0 for n in n_holes]
         # views with a few holes (a depth camera's) get the correction at their holes only:
         # the rest of the view is the given depth
         few = [priors[i] is not None and 0 < n_holes[i] <= HOLES_AT_PIXELS * h0 * w0 for i in range(v)]
-        rest = [i for i in range(v) if not few[i] and not (holes[i] is not None and n_holes[i] == 0)]
+        rest = [i for i in range(v) if not (dense[i] or few[i])]
         depth_out = np.empty((v, h0, w0), np.float32)
         for i in range(v):
-            if D_in[i] is not None and i not in rest:
+            if dense[i] or few[i]:
                 depth_out[i] = D_in[i]
             if few[i]:
                 idx = np.flatnonzero(holes[i])          # (2x faster than a 2-D nonzero)
