@@ -12,6 +12,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TABLETOP = ROOT / 'bags' / 'tabletop_rgbd_2cam'
+ROOM = ROOT / 'bags' / 'room_rgb_3cam'   # RGB only: triangulation makes each set take ~1 s
 FAST = ('-p', 'num_threads=1', '-p', 'resolution=128')  # small model input: short runs
 
 
@@ -33,14 +34,12 @@ def _started_writing(tmp):
     return cond
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'races on a quiet machine: the whole sample bag can be replayed before the signal lands '
-    '(seen in a clean-clone run, which also reported one undecodable wrist depth message that '
-    'the working tree never shows); see the closing note of this session'))
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_run_removes_its_temp_output(start_executable, tmp_path, sig):
+    # the room bag: about a second a set (triangulation), so the signal lands mid-run (the
+    # tabletop bag could be done before it did)
     out = tmp_path / 'out'
-    proc = start_executable('magp_replay', TABLETOP, '-o', out, *FAST)
+    proc = start_executable('magp_replay', ROOM, '-o', out, '--jobs', '1', *FAST)
     _wait_for(_started_writing(tmp_path), 200, proc, 'the first sets were written')
     proc.send_signal(sig)
     assert proc.wait(timeout=60) == 130, proc.read_log()
@@ -51,7 +50,7 @@ def test_interrupted_run_removes_its_temp_output(start_executable, tmp_path, sig
 
 def test_killed_run_leaves_only_a_marked_temp_dir(start_executable, tmp_path):
     out = tmp_path / 'out'
-    proc = start_executable('magp_replay', TABLETOP, '-o', out, *FAST)
+    proc = start_executable('magp_replay', ROOM, '-o', out, '--jobs', '1', *FAST)
     _wait_for(_started_writing(tmp_path), 200, proc, 'the first sets were written')
     proc.kill()
     proc.wait(timeout=30)
@@ -66,9 +65,6 @@ def test_killed_run_leaves_only_a_marked_temp_dir(start_executable, tmp_path):
     proc = start_executable('magp_replay', TABLETOP, '-o', out, '--max-sets', '1', '-q', *FAST)
     assert proc.wait(timeout=200) == 0, proc.read_log()
     assert (out / 'metadata.yaml').exists() and not tmp.exists()
-
-
-ROOM = ROOT / 'bags' / 'room_rgb_3cam'   # RGB only: triangulation makes each set take ~1 s
 
 
 def _workers(proc):
