@@ -17,7 +17,8 @@ of the replay and its workers every 0.2 s:
   'read+sync' is the rest of the loop; with workers the stages run side by side),
 - the highest RSS over the middle third of the sets vs over the last third (after the
   allocator has warmed up), and the peak, for the --short and the --sets bag: memory is
-  flat when neither grows with the bag's length.
+  flat when neither grows with the bag's length;
+- and the shipped sample bag (bags/tabletop_rgbd_2cam) replayed as `make demo` does: sets/s.
 """
 from __future__ import annotations
 
@@ -180,6 +181,18 @@ def worker(args):
     print(json.dumps(rec))
 
 
+def sample_worker(args):
+    """The shipped sample bag (bags/tabletop_rgbd_2cam, 60 sets of 2x320x240 RGB-D), replayed
+    as `make demo` does, with magp_replay's defaults; prints a JSON line."""
+    from magp_ros import replay
+    out = pathlib.Path(args.tmp) / 'sample_out'
+    argv = [os.path.join(ROOT, 'bags', 'tabletop_rgbd_2cam'), '-o', str(out), '--overwrite', '-q',
+            '-p', f'device={args.device}']
+    status, stats = replay.replay(replay.build_parser().parse_args(argv))
+    print(json.dumps({'status': status, 'sets': stats['sets_processed'], 'sets_per_s': stats['sets_per_s'],
+                      'wall_s': stats['wall_s'], 'jobs': stats.get('jobs', 1)}))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--sets', type=int, default=120, help='sets in the long bag')
@@ -193,10 +206,13 @@ def main():
                     help='output chunk compression (magp_replay --compression)')
     ap.add_argument('--json')
     ap.add_argument('--worker-sets', type=int, help=argparse.SUPPRESS)
+    ap.add_argument('--worker-sample', action='store_true', help=argparse.SUPPRESS)
     ap.add_argument('--tmp', help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker_sets:
         return worker(args)
+    if args.worker_sample:
+        return sample_worker(args)
 
     if args.jobs == 0:
         # what magp_replay picks for a long recording (its default for bags of 150+ sets)
@@ -212,6 +228,8 @@ def main():
                                              str(args.threads), '--device', args.device,
                                              '--compression', args.compression,
                                              '--jobs', str(jobs)], timeout=3600)
+        sample = bu.run_worker(HERE, ['--worker-sample', '--tmp', tmp, '--device', args.device],
+                               timeout=3600)
     load_after = bu.other_load()
     label = bu.load_label(load if load['other_cores_busy'] >= load_after['other_cores_busy']
                           else load_after)
@@ -237,6 +255,8 @@ def main():
           + (' (in the workers, side by side)' if long['jobs'] > 1 else ''))
     print(f'  per set                {1000 * long["loop_s"] / n_long:.0f} ms of loop')
     print(f'  input bag              {long["bag_mb"]:.0f} MB; output {long["output_mb"]:.0f} MB')
+    print(f'  sample bag             bags/tabletop_rgbd_2cam: {sample["sets"]} sets (320x240) at '
+          f'{sample["sets_per_s"]:.2f} sets/s, wall {sample["wall_s"]:.1f} s, {sample["jobs"]} process')
     print(f'  RSS {args.sets} sets       max over sets 1/3-2/3 {long["rss_mid_third_mb"]:.0f} MB, '
           f'over the last third {long["rss_last_third_mb"]:.0f} MB (growth {growth_long:+.0f} '
           f'MB), peak {long["rss_peak_mb"]:.0f} MB')
@@ -246,6 +266,9 @@ def main():
     figures = [
         bu.figure('replay sets/s, 2x640x480 RGB-D', round(rate, 2), 'sets/s', '>= 15',
                   rate >= 15, label),
+        bu.figure('replay sets/s, sample bag tabletop_rgbd_2cam (2x320x240 RGB-D, as make demo)',
+                  round(sample['sets_per_s'], 2), 'sets/s', None, None,
+                  f'{sample["sets"]} sets, wall {sample["wall_s"]:.1f} s, {sample["jobs"]} process'),
         bu.figure('replay sets/s, one process', round(single['sets_per_s'], 2), 'sets/s', None,
                   None, f'--jobs 1, same bag; {long["jobs"]} processes: '
                         f'{rate / max(1e-9, single["sets_per_s"]):.2f}x'),
@@ -256,7 +279,7 @@ def main():
     result = {'name': 'replay', 'figures': figures, 'load': {'before': load, 'after': load_after},
               'machine': bu.machine_info(),
               'details': {'short': short, 'long': long, 'one_process': single,
-                          'stage_ms_per_set': share}}
+                          'stage_ms_per_set': share, 'sample_bag': sample}}
     if args.json:
         bu.write_json(args.json, result)
     return 0

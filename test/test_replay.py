@@ -483,3 +483,18 @@ def test_worker_processes_write_the_same_bag(tmp_path, capsys, bag_with_a_bad_fr
     if extra and extra[0] == '-p':
         # sets 0, 3 and 5 are taken: the skipped bad set 2 does not restart the 200 ms period
         assert skipped == 'skipped          3 (2 max_rate, 1 image)', summary1
+
+
+def test_worker_processes_give_the_same_metrics(tmp_path, capsys):
+    """--eval and --preview read the outputs the workers send back: same metrics as one
+    process."""
+    reports = {}
+    for jobs in (1, 2):
+        out = tmp_path / f'tt{jobs}'
+        status, _, err = run(capsys, TABLETOP, '-o', out, '--max-sets', 4, '--eval', '--jobs', jobs,
+                             '--preview', tmp_path / f'p{jobs}.png')
+        assert status == 0, err
+        reports[jobs] = json.loads((tmp_path / f'tt{jobs}.eval.json').read_text())
+        assert (tmp_path / f'p{jobs}.png').stat().st_size > 10_000
+    for key in ('depth', 'points', 'per_camera', 'sets_evaluated'):
+        assert reports[2][key] == reports[1][key], key
