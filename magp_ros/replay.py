@@ -27,7 +27,7 @@ sets run through N worker processes side by side (`magp_ros.workers`); the outpu
 same bytes, in the same order.
 
 Exit status: 0 done; 1 damaged input, nothing processed, or a worker process died; 2 bad
-arguments or refused (OUTPUT exists); 130 interrupted.
+arguments, refused (OUTPUT exists), or the model does not load; 130 interrupted.
 """
 
 import argparse
@@ -1075,14 +1075,23 @@ def replay(args):
         last_submitted = None
         try:
             assembler = InputAssembler(params, report=report)
-            if jobs > 1:
-                pool = workers.PipelinePool(params, jobs, _jazzy)
-                size = pool.wait_ready()
-                how = f'{jobs} worker processes, {pool.threads} model thread(s) each'
-            else:
-                pipeline = Pipeline(make_reconstructor(params), params, out.ts)
-                size = pipeline.rec.input_size
-                how = '1 process'
+            try:
+                if jobs > 1:
+                    pool = workers.PipelinePool(params, jobs, _jazzy)
+                    size = pool.wait_ready()
+                    how = f'{jobs} worker processes, {pool.threads} model thread(s) each'
+                else:
+                    pipeline = Pipeline(make_reconstructor(params), params, out.ts)
+                    size = pipeline.rec.input_size
+                    how = '1 process'
+            except (ValueError, OSError, RuntimeError, AssertionError) as exc:
+                # weights missing or not ours, a device torch does not have (for CUDA when it
+                # was built without, torch raises AssertionError): the user's to fix
+                if isinstance(exc, workers.BrokenProcessPool):
+                    raise
+                out.abort()
+                _warn(f'magp_replay: cannot load the model: {exc}')
+                return EXIT_USAGE, stats
             stats['jobs'] = jobs
             _say(f'model: input {size[0]}x{size[1]}, device {params.device}, {how}; writing '
                  f'{out.path}')

@@ -26,8 +26,9 @@ from concurrent.futures.process import BrokenProcessPool  # noqa: F401 - for cal
 # loading the model in-process, and they save ~25 ms a set (2x640x480 RGB-D).
 MIN_SETS = 150
 
-_pipeline = None  # this worker's Pipeline
-_ts = None        # and its typestore
+_pipeline = None    # this worker's Pipeline
+_ts = None          # and its typestore
+_init_error = None  # why they could not be made (raised by every task, so the parent sees it)
 
 
 def auto_jobs(device, n_sets, cores=None):
@@ -74,22 +75,29 @@ def _init(params, typestore_factory, parent):
     # Ctrl-C reaches the whole process group: the parent handles it and stops the workers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_exit_with, args=(parent,), daemon=True).start()
-    global _pipeline, _ts
+    global _pipeline, _ts, _init_error
     # the cores are shared out between processes already; OpenCV's own pool would add threads
     # that spin waiting for work (2 workers, 2 cores: 12.3 -> 13.9 sets/s, mean of 2 runs each)
     import cv2
     cv2.setNumThreads(1)
     from magp_ros.pipeline import Pipeline, make_reconstructor
-    _ts = typestore_factory()
-    _pipeline = Pipeline(make_reconstructor(params), params, _ts)
+    try:
+        _ts = typestore_factory()
+        _pipeline = Pipeline(make_reconstructor(params), params, _ts)
+    except Exception as exc:  # noqa: BLE001 - e.g. a weights file missing: the parent reports it
+        _init_error = exc
 
 
 def _ready(delay):
+    if _init_error is not None:
+        raise _init_error
     time.sleep(delay)        # long enough that each worker takes one of these
     return os.getpid(), _pipeline.rec.input_size
 
 
 def _process(wired_set):
+    if _init_error is not None:
+        raise _init_error
     result = _pipeline.process(_map_set(wired_set, lambda w: _from_wire(_ts, w)))
     result[:] = [(topic, _to_wire(_ts, msg)) for topic, msg in result]
     return result
@@ -99,7 +107,8 @@ class PipelinePool:
     """`jobs` worker processes, each with its own `Pipeline` (rosbags messages out).
     `submit(input_set)` returns a future of `Pipeline.process`'s result (a `PipelineResult`,
     or it raises `SkippedSet`); futures are meant to be collected in submission order.
-    `wait_ready()` returns the model's input size once every worker has loaded it."""
+    `wait_ready()` returns the model's input size once every worker has loaded it, or raises
+    what stopped a worker from loading it."""
 
     def __init__(self, params, jobs, typestore_factory):
         threads = worker_threads(params.num_threads, jobs)

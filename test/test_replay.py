@@ -498,3 +498,13 @@ def test_worker_processes_give_the_same_metrics(tmp_path, capsys):
         assert (tmp_path / f'p{jobs}.png').stat().st_size > 10_000
     for key in ('depth', 'points', 'per_camera', 'sets_evaluated'):
         assert reports[2][key] == reports[1][key], key
+
+
+@pytest.mark.parametrize('jobs', [1, 2])
+def test_weights_that_do_not_load_are_a_usage_error(tmp_path, capsys, jobs):
+    out = tmp_path / 'out'
+    status, _, err = run(capsys, TABLETOP, '-o', out, '--jobs', jobs, '-p',
+                         f'weights={tmp_path / "missing.safetensors"}')
+    assert status == 2
+    assert 'cannot load the model: weights file not found' in err and 'Traceback' not in err
+    assert not out.exists() and not (tmp_path / 'out.incomplete').exists()
