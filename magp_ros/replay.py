@@ -1428,8 +1428,8 @@ def build_parser():
         prog='magp_replay',
         description='Run a recorded bag through the magp_node pipeline into a new bag, or '
                     'play it into a live ROS graph (--play).',
-        epilog='Exit status: 0 done, 1 damaged input or nothing processed, 2 bad arguments / '
-               'refused, 130 interrupted.')
+        epilog='Exit status: 0 done, 1 damaged input, nothing processed or a worker died, 2 bad '
+               'arguments / refused / a model that does not load, 130 interrupted.')
     ap.add_argument('input', help='rosbag2 directory, .mcap, .db3 or ROS 1 .bag')
     ap.add_argument('-o', '--output', help='output rosbag2 directory (mcap)')
     ap.add_argument('--params-file', help='magp_node params file (default: INPUT.yaml next to '
