@@ -1,5 +1,6 @@
 """magp_replay end to end: sample bags in both storages, ROS 1 input, camera discovery, eval,
-output safety (--overwrite, temp name), damaged and read-only inputs.
+output safety (--overwrite, temp name), damaged and read-only inputs, worker processes
+(--jobs: the same bag as one process) and a model that does not load.
 
 Runs go through `magp_ros.replay.main` in-process (the console script's entry point) with
 --max-sets kept small; interrupting a run needs a real process (test_replay_process.py).

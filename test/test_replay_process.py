@@ -1,6 +1,6 @@
-"""magp_replay as a process: interrupted runs leave no bag that looks complete, --play
-publishes a bag into a live ROS graph with its timing, and the sample bags re-record bit for
-bit."""
+"""magp_replay as a process: interrupted runs leave no bag that looks complete, worker
+processes (--jobs) end with the replay however it ends, --play publishes a bag into a live ROS
+graph with its timing, and the sample bags re-record bit for bit."""
 
 import pathlib
 import signal
