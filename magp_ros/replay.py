@@ -1207,6 +1207,9 @@ def replay(args):
                     if not process(s, bag.end_ns):
                         break
             drain()
+            if pool is not None:
+                pool.close()          # every result is in: let the workers exit
+                pool = None
             done = done or bool(args.max_sets and stats['sets_processed'] >= args.max_sets)
             if evaluator is not None and done:
                 # Ground truth of the last sets may still follow in the bag.

@@ -135,7 +135,17 @@ class PipelinePool:
         return result
 
     def close(self, cancel=False):
-        self._ex.shutdown(wait=True, cancel_futures=cancel)
+        """Finish: wait for the workers to exit. `cancel`: the run ended early (interrupted,
+        failed, a worker died), so the workers are killed instead; their results would be
+        discarded, and a pool that lost a worker is not waited on."""
+        if cancel:
+            procs = getattr(self._ex, '_processes', None) or {}
+            for p in list(procs.values()):
+                if p.is_alive():
+                    p.kill()
+            self._ex.shutdown(wait=False, cancel_futures=True)
+        else:
+            self._ex.shutdown(wait=True)
 
 
 class InOrder:

@@ -85,37 +85,50 @@ def _gone(procs, timeout=30):
     return not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
 
 
-def _room_with_workers(start_executable, out):
-    proc = start_executable('magp_replay', ROOM, '-o', out, '--jobs', '2', *FAST)
+def _exit_status(proc, timeout):
+    """proc's exit status; if it hangs instead, every thread's stack (faulthandler, on the
+    SIGABRT sent then) goes into the failure."""
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        time.sleep(5)
+        pytest.fail(f'magp_replay hung for {timeout} s:\n{proc.read_log()[-12000:]}')
+
+
+def _room_with_workers(start_executable, ros_env, out):
+    proc = start_executable('magp_replay', ROOM, '-o', out, '--jobs', '2', *FAST,
+                            env=dict(ros_env, PYTHONFAULTHANDLER='1'))
     _wait_for(lambda: len(_workers(proc)) == 2, 120, proc, 'two workers started')
     _wait_for(_started_writing(out.parent), 200, proc, 'the first sets were written')
     return proc, _workers(proc)
 
 
-def test_interrupt_with_workers_stops_them_and_removes_the_output(start_executable, tmp_path):
+def test_interrupt_with_workers_stops_them_and_removes_the_output(start_executable, ros_env,
+                                                                  tmp_path):
     out = tmp_path / 'out'
-    proc, kids = _room_with_workers(start_executable, out)
+    proc, kids = _room_with_workers(start_executable, ros_env, out)
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=60) == 130, proc.read_log()
+    assert _exit_status(proc, 60) == 130, proc.read_log()
     assert 'interrupted' in proc.read_log() and 'Traceback' not in proc.read_log()
     assert _gone(kids), 'worker processes outlived the replay'
     assert not out.exists() and not (tmp_path / 'out.incomplete').exists()
 
 
-def test_a_worker_dying_fails_the_run_cleanly(start_executable, tmp_path):
+def test_a_worker_dying_fails_the_run_cleanly(start_executable, ros_env, tmp_path):
     out = tmp_path / 'out'
-    proc, kids = _room_with_workers(start_executable, out)
+    proc, kids = _room_with_workers(start_executable, ros_env, out)
     kids[0].kill()                                      # e.g. the kernel's OOM killer
-    assert proc.wait(timeout=120) == 1, proc.read_log()
+    assert _exit_status(proc, 120) == 1, proc.read_log()
     log = proc.read_log()
     assert 'a worker process died' in log and 'Traceback' not in log, log
     assert _gone(kids), 'the other worker outlived the replay'
     assert not out.exists() and not (tmp_path / 'out.incomplete').exists()
 
 
-def test_workers_of_a_killed_run_exit(start_executable, tmp_path):
+def test_workers_of_a_killed_run_exit(start_executable, ros_env, tmp_path):
     out = tmp_path / 'out'
-    proc, kids = _room_with_workers(start_executable, out)
+    proc, kids = _room_with_workers(start_executable, ros_env, out)
     proc.kill()                                         # no chance to stop them
     proc.wait(timeout=30)
     assert _gone(kids, timeout=20), 'worker processes outlived a killed replay'
