@@ -1159,9 +1159,10 @@ def replay(args):
                 last_submitted = s.stamp_ns
                 if pool is None:
                     try:
-                        finish((s, log_ns), pipeline.process(s), None)
-                    except SkippedSet as exc:
-                        finish((s, log_ns), None, exc)
+                        result, exc = pipeline.process(s), None
+                    except SkippedSet as skip:
+                        result, exc = None, skip
+                    finish((s, log_ns), result, exc)
                     return True
                 inflight.push((s, log_ns), pool.submit(s))
                 while inflight.full():

@@ -92,7 +92,7 @@ def _ready(delay):
     if _init_error is not None:
         raise _init_error
     time.sleep(delay)        # long enough that each worker takes one of these
-    return os.getpid(), _pipeline.rec.input_size
+    return _pipeline.rec.input_size
 
 
 def _process(wired_set):
@@ -122,7 +122,7 @@ class PipelinePool:
         self.ts = typestore_factory()
 
     def wait_ready(self):
-        return [f.result()[1] for f in self._ready][0]
+        return [f.result() for f in self._ready][0]
 
     def submit(self, input_set):
         return self._ex.submit(_process, _map_set(input_set, lambda m: _to_wire(self.ts, m)))
