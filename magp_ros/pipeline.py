@@ -583,9 +583,12 @@ class Pipeline:
         outputs = []
         stamp = input_set.stamp_ns
         header = msg_adapters.make_header(stamp, world, self._Header)
+        # packed (20 bytes a point, not 32): the largest output, serialised, sent and
+        # compressed every set; readers go by the field offsets
         cloud = msg_adapters.points_to_pointcloud2(pts, cols, header=header,
                                                    cls=self._PointCloud2,
-                                                   fields_extra={'confidence': confs})
+                                                   fields_extra={'confidence': confs},
+                                                   packed=True)
         num_points = int(cloud.width) * int(cloud.height)
         outputs.append(('magp/points', cloud))
         for i, v in enumerate(views):

@@ -92,6 +92,7 @@ class BagInput:
         self._salvage = None
         self._reader = None
         self._jazzy = None
+        self._same_def = {}
         target = self._resolve()
         self._target = target
         from rosbags.highlevel import AnyReader
@@ -239,6 +240,19 @@ class BagInput:
         if self.ros1:
             return bytes(self.jazzy.serialize_cdr(self.deserialize(raw, msgtype), msgtype))
         return raw
+
+    def cdr_is_jazzy(self, msgtype):
+        """Whether this bag's raw `msgtype` messages are CDR of Jazzy's definition, so that
+        they can be handed on without serialising them again."""
+        ok = self._same_def.get(msgtype)
+        if ok is None:
+            try:
+                ok = not self.ros1 and (self.typestore.hash_rihs01(msgtype) ==
+                                        self.jazzy.hash_rihs01(msgtype))
+            except Exception:  # noqa: BLE001 - a type either store lacks: serialise it
+                ok = False
+            self._same_def[msgtype] = ok
+        return ok
 
     def msgdef(self, msgtype):
         """(ROS 2 message definition text, RIHS01 hash) of `msgtype` as `to_cdr` writes it."""
@@ -1115,10 +1129,11 @@ def replay(args):
                     report(p)
                 t0 = time.perf_counter()
                 if pool is not None:
-                    result = pool.messages(result)
-                    for topic, msgtype, cdr in result.wire:
+                    for topic, msgtype, cdr in pool.wire(result):
                         out.write_raw('/' + topic.lstrip('/'), msgtype, cdr, s.stamp_ns)
                         n_out += 1
+                    if evaluator is not None or preview is not None:
+                        result = pool.messages(result)
                 else:
                     for topic, msg in result:
                         out.write('/' + topic.lstrip('/'), msg, s.stamp_ns)
@@ -1195,6 +1210,8 @@ def replay(args):
                     continue
                 if topic in inputs:
                     cam, kind = inputs[topic]
+                    if pool is not None and bag.cdr_is_jazzy(msgtype):
+                        pool.remember(msg, raw)
                     for s in assembler.add(cam, kind, stamp, msg):
                         if not process(s, log_ns):
                             done = True

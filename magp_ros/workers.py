@@ -8,7 +8,9 @@ the same `Pipeline` on the same `InputSet`s as the node; only the set-to-outputs
 
 Workers are spawned, not forked: a fork of a process that has run torch inherits its thread
 pools without their threads. Messages cross as CDR bytes (a bag's message classes are made at
-run time and do not pickle); both sides use the same typestore.
+run time and do not pickle); both sides use the same typestore. Input messages go as the bytes
+the bag held where it holds Jazzy's CDR (`remember`), outputs as the bytes the worker made,
+written as they are; neither is serialised twice.
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ import os
 import signal
 import threading
 import time
+import weakref
 from concurrent.futures.process import BrokenProcessPool  # noqa: F401 - for callers
 
 # Fewer sets than this: one process. Starting the workers costs ~2 s of wall time more than
@@ -120,17 +123,32 @@ class PipelinePool:
             initializer=_init, initargs=(params, typestore_factory, os.getpid()))
         self._ready = [self._ex.submit(_ready, 0.3) for _ in range(jobs)]
         self.ts = typestore_factory()
+        self._cdr = {}   # id(message) -> (msgtype, CDR bytes) while the message lives
 
     def wait_ready(self):
         return [f.result() for f in self._ready][0]
 
+    def remember(self, msg, cdr):
+        """`cdr`: `msg`'s bytes as read, in this typestore's CDR; `submit` sends them instead
+        of serialising `msg` again (~3 ms a 2x640x480 RGB-D set). Forgotten with `msg`."""
+        key = id(msg)
+        self._cdr[key] = (msg.__msgtype__, bytes(cdr))
+        weakref.finalize(msg, self._cdr.pop, key, None)
+
+    def _wire(self, msg):
+        return None if msg is None else (self._cdr.get(id(msg)) or _to_wire(self.ts, msg))
+
     def submit(self, input_set):
-        return self._ex.submit(_process, _map_set(input_set, lambda m: _to_wire(self.ts, m)))
+        return self._ex.submit(_process, _map_set(input_set, self._wire))
+
+    @staticmethod
+    def wire(result):
+        """(topic, msgtype, cdr) of each message of a worker's result, to write as they are."""
+        return [(topic, w[0], w[1]) for topic, w in result]
 
     def messages(self, result):
-        """A worker's result with its messages as this process's message objects; `wire` on
-        it: (topic, msgtype, cdr) of each, for writing without serialising again."""
-        result.wire = [(topic, w[0], w[1]) for topic, w in result]
+        """A worker's result with its messages as this process's message objects (for
+        --eval and --preview; writing needs only `wire`)."""
         result[:] = [(topic, _from_wire(self.ts, w)) for topic, w in result]
         return result
 

@@ -5,6 +5,12 @@ gives depth_image_proc): x, y, z FLOAT32 at 0, 4, 8 plus 4 bytes padding; then r
 FLOAT32 at 16 (uint32 0x00RRGGBB reinterpreted, little endian: bytes b g r 0) plus 12
 bytes padding. So point_step is 16 for xyz and 32 for xyzrgb. Extra fields go after
 the last used byte (naturally aligned) and point_step is rounded up to 16.
+
+`points_to_pointcloud2(..., packed=True)` leaves the padding out: x y z at 0, 4, 8, rgb at
+12, extra fields after, point_step rounded up to the widest field only (20 bytes for
+xyz + rgb + a float32). Readers that go by the fields' offsets (RViz, Foxglove, PCL's
+fromROSMsg, `pointcloud2_to_numpy`) read both; the packed cloud is 5/8 of the bytes to
+serialise, send and compress.
 """
 
 from __future__ import annotations
@@ -185,7 +191,8 @@ def _extra_arrays(extra_fields, lead):
 
 
 def points_to_pointcloud2(points, colors=None, header=None, cls=None, organized=False,
-                          extra_fields=None, drop_invalid=None, *, fields_extra=None):
+                          extra_fields=None, drop_invalid=None, *, fields_extra=None,
+                          packed=False):
     """PointCloud2 of class ``cls`` (None: rclpy's) from float points.
 
     points: (N,3), or (H,W,3). organized=True keeps the (H,W) grid (height=H, width=W)
@@ -195,6 +202,8 @@ def points_to_pointcloud2(points, colors=None, header=None, cls=None, organized=
     ``rgb`` field as depth_image_proc does. extra_fields (alias fields_extra): dict
     name -> array of shape (...) or (..., count) of a PointField dtype, e.g.
     {'confidence': float32 (N,)}. is_dense is True only when no point has NaN/Inf.
+    packed: no padding (rgb at 12; see the module docstring) instead of
+    PointCloud2Modifier's 16-byte-aligned layout.
     """
     extra_fields = extra_fields if extra_fields is not None else fields_extra
     pts = np.asarray(points)
@@ -226,23 +235,27 @@ def points_to_pointcloud2(points, colors=None, header=None, cls=None, organized=
     height, width = (lead if organized else (1, flat.shape[0]))
 
     layout = [('x', 0, FLOAT32), ('y', 4, FLOAT32), ('z', 8, FLOAT32)]
-    end = 16
+    end = 12 if packed else 16
+    rgb_at = end
     if colors is not None:
-        layout.append(('rgb', 16, FLOAT32))
-        end = 20
+        layout.append(('rgb', rgb_at, FLOAT32))
+        end += 4
     extra_layout = []
+    align = 4
     for name, arr, count in extras:
         dt = arr.dtype.newbyteorder('=')
         end = -(-end // dt.itemsize) * dt.itemsize
+        align = max(align, dt.itemsize)
         layout.append((name, end, _DATATYPE_OF[dt], count))
         extra_layout.append((name, end, dt, count, arr))
         end += dt.itemsize * count
-    point_step = -(-end // 16) * 16
+    align = align if packed else 16
+    point_step = -(-end // align) * align
 
     def fill(rows):
         _write_xyz(rows, flat)
         if colors is not None:
-            _write_rgb(rows, 16, _bgr0(colors, 'rgb8'))
+            _write_rgb(rows, rgb_at, _bgr0(colors, 'rgb8'))
         for _, off, dt, count, arr in extra_layout:
             rows[:, off:off + dt.itemsize * count].view(dt.newbyteorder('<'))[:] = arr
 

@@ -56,6 +56,34 @@ def test_points_without_colour_use_16_byte_points(fam):
 
 
 @pytest.mark.parametrize('fam', FAMILIES)
+def test_packed_points_have_no_padding_and_read_back(fam):
+    # magp/points' layout: x y z rgb confidence at 0 4 8 12 16, 20 bytes a point
+    pts, cols = sample_points()
+    conf = np.linspace(0, 1, len(pts), dtype=np.float32)
+    cls = cls_of(fam, PC2)
+    msg = ma.points_to_pointcloud2(pts, cols, cls=cls, fields_extra={'confidence': conf},
+                                   packed=True)
+    fields = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+    assert fields == [('x', 0, 7, 1), ('y', 4, 7, 1), ('z', 8, 7, 1), ('rgb', 12, 7, 1),
+                      ('confidence', 16, 7, 1)]
+    assert (msg.point_step, msg.row_step, len(bytes(msg.data))) == (20, 37 * 20, 37 * 20)
+    data = bytes(msg.data)
+    for i, (p, c) in enumerate(zip(pts, cols)):
+        x, y, z, rgb, cf = struct.unpack_from('<fffIf', data, 20 * i)
+        assert (x, y, z) == tuple(p) and cf == conf[i]
+        assert rgb == (int(c[0]) << 16) | (int(c[1]) << 8) | int(c[2])
+    back = ma.pointcloud2_to_numpy(msg)
+    np.testing.assert_array_equal(np.stack([back['x'], back['y'], back['z']], -1), pts)
+    np.testing.assert_array_equal(back['confidence'], conf)
+    # a float64 extra field aligns the point to 8 bytes, still without the 16-byte padding
+    wide = ma.points_to_pointcloud2(pts, cols, cls=cls, packed=True,
+                                    fields_extra={'t': conf.astype(np.float64)})
+    assert [(f.name, f.offset) for f in wide.fields][3:] == [('rgb', 12), ('t', 16)]
+    assert wide.point_step == 24
+    np.testing.assert_array_equal(ma.pointcloud2_to_numpy(wide)['t'], conf.astype(np.float64))
+
+
+@pytest.mark.parametrize('fam', FAMILIES)
 def test_organised_cloud_keeps_nan_and_unorganised_drops_it(fam):
     rng = np.random.default_rng(1)
     grid = rng.normal(size=(4, 6, 3)).astype(np.float32)
