@@ -239,6 +239,24 @@ def test_ros1_bag_input_with_copied_inputs(tmp_path, capsys):
     assert {stamp(m) for _, m in msgs['/left/magp/depth']} < copied
 
 
+def test_ros1_bag_with_workers_writes_the_same_bag(tmp_path, capsys):
+    """Workers get a rosbag2 bag's messages as the bytes it holds; a ROS 1 bag's bytes are not
+    ROS 2 CDR, so they are serialised again: both ways give what one process writes."""
+    bag = tmp_path / 'two_cams.bag'
+    write_ros1_bag(bag)
+    with replay.BagInput(bag) as b:
+        assert not b.cdr_is_jazzy('sensor_msgs/msg/Image')
+    with replay.BagInput(TABLETOP) as b:
+        assert b.cdr_is_jazzy('sensor_msgs/msg/Image')
+        assert b.cdr_is_jazzy('sensor_msgs/msg/CameraInfo')
+    runs = {}
+    for jobs in (1, 2):
+        status, _, err = run(capsys, bag, '-o', tmp_path / f'out{jobs}', '--jobs', jobs)
+        assert status == 0, err
+        runs[jobs] = _raw_messages(tmp_path / f'out{jobs}')
+    assert len(runs[1]) == 4 * 7 and runs[2] == runs[1]
+
+
 # -- eval ---------------------------------------------------------------------------------------
 
 class _FakeBag:
