@@ -38,12 +38,37 @@ from magp_ros.synth.scenes import inside_any  # noqa: E402
 W, H = 320, 240
 T0_NS = 1_700_000_000_000_000_000  # fixed epoch: bags must not depend on the clock
 NS = 1_000_000_000
-# Messages are grouped by topic within 1 s windows and chunked at 4 MiB (uncompressed), so
+# Messages are grouped by topic within 1 s windows and chunked (uncompressed size), so
 # consecutive frames of a static camera share one zstd stream and cost next to nothing after
-# the first; a reader holds about one window decompressed.
+# the first; a reader holds about one chunk decompressed. The tabletop bag's 1 s window is
+# ~30 MB: 16 MiB chunks restart the stream twice a window, not eight times (18.4 against
+# 20.0 MB). The room bag's is ~5 MB: 4 MiB chunks keep it about a chunk a window, so a cut
+# file keeps its first windows readable.
 CHUNK_SIZE = 4 * 1024 * 1024
+TABLETOP_CHUNK_SIZE = 16 * 1024 * 1024
 GROUP_WINDOW_S = 1.0
 LIBRARY = 'magp_ros bags/record_samples.py'
+# zstd level for chunks and sqlite3 messages: 19 instead of the writers' default 3 is 25 %
+# smaller on these bags; readers need no setting (the level is not part of the format)
+ZSTD_LEVEL = 19
+# The static head camera's depth noise and holes cycle through this many sensor draws: its
+# frames repeat within a 1 s chunk and cost next to nothing after the first (fresh draws
+# every frame cost 62 kB a frame, more than the moving wrist camera's colour image)
+HEAD_DEPTH_DRAWS = 4
+
+
+class _Zstd:
+    """Stands in for the writers' zstd module: compress at ZSTD_LEVEL."""
+
+    def __init__(self, module):
+        self._module = module
+
+    def compress(self, data):
+        import zstandard
+        return zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(data)
+
+    def __getattr__(self, name):
+        return getattr(self._module, name)
 
 
 def _typestore():
@@ -56,14 +81,17 @@ def _typestore():
 class McapBag:
     """A rosbag2 directory with one chunk-compressed mcap file, written in stamp order."""
 
-    def __init__(self, path, typestore, custom_data=None):
+    def __init__(self, path, typestore, custom_data=None, chunk_size=CHUNK_SIZE):
         from mcap.writer import CompressionType, Writer
         self.path = pathlib.Path(path)
         self.path.mkdir(parents=True)
         self.ts = typestore
         self.file = self.path / f'{self.path.name}.mcap'
         self._f = open(self.file, 'xb')
-        self._w = Writer(self._f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        import mcap.writer
+        if not isinstance(mcap.writer.zstandard, _Zstd):
+            mcap.writer.zstandard = _Zstd(mcap.writer.zstandard)
+        self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile='ros2', library=LIBRARY)
         self._schemas = {}
         self._channels = {}  # topic -> (channel id, msgtype)
@@ -152,6 +180,9 @@ def copy_to_sqlite3(src, dst):
     """The same messages in sqlite3 storage, zstd-compressed per message."""
     from rosbags.highlevel import AnyReader
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    from rosbags.rosbag2 import writer as rosbags_writer
+    if not isinstance(rosbags_writer.zstd, _Zstd):
+        rosbags_writer.zstd = _Zstd(rosbags_writer.zstd)
     src, dst = pathlib.Path(src), pathlib.Path(dst)
     ts = _typestore()
     with AnyReader([src]) as reader:
@@ -282,8 +313,9 @@ def mm_to_32fc1(mm):
 
 
 def gt_depth(depth, quantum):
-    """True z-depth rounded to `quantum` metres (0.1 mm at tabletop, 1 mm at room scale):
-    far below any error we report, and it makes the 32FC1 images compress."""
+    """True z-depth rounded to `quantum` metres (2^-13 m = 0.12 mm at tabletop, 2^-10 m =
+    0.98 mm at room scale): far below any error we report, and a power of two leaves the
+    float32 values' low mantissa bits zero, which makes the 32FC1 images compress."""
     q = 1.0 / quantum
     return (np.round(depth.astype(np.float64) * q) / q).astype(np.float32)
 
@@ -294,7 +326,7 @@ def _render(scene, K, T):
 
 # -- tabletop_rgbd_2cam -----------------------------------------------------------------------
 
-TABLETOP = dict(seed=10, rate=15.0, duration=4.0)
+TABLETOP = dict(seed=10, rate=15.0, duration=10.0)
 
 
 def _tabletop_rig(seed, duration):
@@ -343,7 +375,8 @@ def record_tabletop(out, typestore, seed=TABLETOP['seed'], rate=TABLETOP['rate']
     stamps = {'head': jittered_stamps(rng, n, rate, 0, 1.5),
               'wrist': jittered_stamps(rng, n, rate, 4_000_000, 1.5)}
     bag = McapBag(out, typestore, {'gt_cameras': 'head,wrist', 'generator':
-                                   f'{LIBRARY} tabletop_rgbd_2cam seed={s}'})
+                                   f'{LIBRARY} tabletop_rgbd_2cam seed={s}'},
+                  chunk_size=TABLETOP_CHUNK_SIZE)
     head_view = _render(scene, K_head, head_T)  # static scene, static camera: render once
     for k in range(n):
         gt_Ts = []
@@ -357,7 +390,7 @@ def record_tabletop(out, typestore, seed=TABLETOP['seed'], rate=TABLETOP['rate']
                 view = _render(scene, K, T)
             gt_Ts.append(T)
             frame = f'{cam}_optical_frame'
-            srng = np.random.default_rng([s, 2, ci, k])
+            srng = np.random.default_rng([s, 2, ci, k % HEAD_DEPTH_DRAWS if cam == 'head' else k])
             sensed = synth.simulate_depth_sensor(view['depth'], view['rgb'], srng, 'realistic',
                                                  normal=view['normal'], K=K)
             mm = quantise_mm(sensed)
@@ -372,7 +405,7 @@ def record_tabletop(out, typestore, seed=TABLETOP['seed'], rate=TABLETOP['rate']
                 depth = m.image(stamp, frame, mm_to_32fc1(mm), '32FC1')
             bag.add(stamp + latency + 1_500_000, f'/{cam}/depth/image_raw', depth)
             bag.add(stamp + latency + 2_000_000, f'/{cam}/gt/depth',
-                    m.image(stamp, frame, gt_depth(view['depth'], 1e-4), '32FC1'))
+                    m.image(stamp, frame, gt_depth(view['depth'], 2.0 ** -13), '32FC1'))
         bag.add(int(stamps['head'][k]) + 20_000_000, '/gt/poses',
                 m.pose_array(int(stamps['head'][k]), 'world', gt_Ts))
     # Wrist pose from the arm's kinematics at 30 Hz, its own clock.
@@ -469,7 +502,7 @@ def record_room(out, typestore, seed=ROOM['seed'], rate=ROOM['rate'],
             bag.add(stamp + latency + 300_000, f'/{cam}/camera_info',
                     m.camera_info(stamp, frame, Ks[ci], W, H))
             bag.add(stamp + latency + 2_000_000, f'/{cam}/gt/depth',
-                    m.image(stamp, frame, gt_depth(view['depth'], 1e-3), '32FC1'))
+                    m.image(stamp, frame, gt_depth(view['depth'], 2.0 ** -10), '32FC1'))
         bag.add(int(stamps[0][k]) + 30_000_000, '/gt/poses',
                 m.pose_array(int(stamps[0][k]), 'world', gt_Ts))
     bag.close()

@@ -1,5 +1,5 @@
 # magp_node / magp_replay parameters for bags/tabletop_rgbd_2cam (written by bags/record_samples.py).
-# head RGB-D (static, depth 16UC1 mm) + wrist RGB-D (moving, depth 32FC1 m, wrist/pose PoseStamped 30 Hz), 15 Hz, 4 s, tabletop seed 10
+# head RGB-D (static, depth 16UC1 mm) + wrist RGB-D (moving, depth 32FC1 m, wrist/pose PoseStamped 30 Hz), 15 Hz, 10 s, tabletop seed 10
 #   magp_replay bags/tabletop_rgbd_2cam -o out/tabletop_rgbd_2cam --params-file bags/tabletop_rgbd_2cam.yaml --eval
 /**:
   ros__parameters:

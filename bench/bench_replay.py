@@ -182,7 +182,7 @@ def worker(args):
 
 
 def sample_worker(args):
-    """The shipped sample bag (bags/tabletop_rgbd_2cam, 60 sets of 2x320x240 RGB-D), replayed
+    """The shipped sample bag (bags/tabletop_rgbd_2cam, 150 sets of 2x320x240 RGB-D), replayed
     as `make demo` does, with magp_replay's defaults; prints a JSON line."""
     from magp_ros import replay
     out = pathlib.Path(args.tmp) / 'sample_out'

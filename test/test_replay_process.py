@@ -209,3 +209,28 @@ def test_sample_bags_rerecord_bit_for_bit():
                         'room_rgb_3cam'], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     assert 'identical' in r.stdout
+
+
+def _card_row(bag):
+    """The figures of `bag`'s row in the model card's sample-bag table."""
+    card = (ROOT / 'magp_ros' / 'weights' / 'MODEL_CARD.md').read_text()
+    table = card.split('## The sample bags (`make demo`)')[1].split('\n## ')[0]
+    row = next(line for line in table.splitlines() if line.startswith(f'| `{bag}`'))
+    cells = [c.strip() for c in row.strip('|').split('|')]
+    keys = ('sets', 'depth_abs', 'depth_absrel', 'depth_d1.25', 'points_absrel', 'points_d1.25')
+    return dict(zip(keys, map(float, cells[1:])))
+
+
+def test_demo_matches_the_model_card(start_executable, tmp_path):
+    """`make demo`'s replay of the tabletop bag gives the figures the model card states."""
+    import json
+    out = tmp_path / 'demo'
+    proc = start_executable('magp_replay', TABLETOP, '-o', out, '--eval')
+    assert proc.wait(timeout=600) == 0, proc.read_log()
+    got = json.loads((tmp_path / 'demo.eval.json').read_text())
+    card = _card_row('tabletop_rgbd_2cam')
+    assert got['sets_evaluated'] == card['sets'] == 150
+    for key, tol in (('depth_abs', 3e-4), ('depth_absrel', 3e-4), ('depth_d1.25', 2e-3),
+                     ('points_absrel', 3e-4), ('points_d1.25', 2e-3)):
+        kind, metric = key.split('_')
+        assert abs(got[kind][metric] - card[key]) <= tol, (key, got[kind][metric], card[key])
