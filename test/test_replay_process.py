@@ -1,6 +1,7 @@
 """magp_replay as a process: interrupted runs leave no bag that looks complete, worker
 processes (--jobs) end with the replay however it ends, --play publishes a bag into a live ROS
-graph with its timing, and the sample bags re-record bit for bit."""
+graph with its timing, the sample bags re-record bit for bit, and `make demo`'s replay gives the
+figures the model card states."""
 
 import pathlib
 import signal
