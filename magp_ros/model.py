@@ -104,10 +104,10 @@ def metric_scale(cam_to_world, pose_mask, depth, depth_mask, cfg):
     mode = torch.full((b,), SCALE_MU, dtype=torch.long, device=depth.device)
 
     centres = cam_to_world[:, :, :3, 3]                                        # (B,V,3)
-    c_ref = centres[torch.arange(b), ref]                                      # (B,3)
+    c_ref = centres[torch.arange(b, device=ref.device), ref]                   # (B,3)
     dist = (centres - c_ref[:, None]).norm(dim=-1)                             # (B,V)
     others = pose_mask.clone()
-    others[torch.arange(b), ref] = False
+    others[torch.arange(b, device=ref.device), ref] = False
     n_others = others.sum(1)
     baseline = (dist * others).sum(1) / n_others.clamp(min=1)
     has_base = (n_others >= 1) & (baseline > cfg.min_baseline)
@@ -124,7 +124,7 @@ def metric_scale(cam_to_world, pose_mask, depth, depth_mask, cfg):
 def relative_poses(cam_to_world, ref):
     """Poses in the reference view's camera frame: (B,V,4,4)."""
     b = cam_to_world.shape[0]
-    T_ref = cam_to_world[torch.arange(b), ref]                                 # (B,4,4)
+    T_ref = cam_to_world[torch.arange(b, device=ref.device), ref]              # (B,4,4)
     return torch.linalg.inv(T_ref)[:, None] @ cam_to_world
 
 

@@ -3,6 +3,11 @@
     magp_train --config magp_ros/weights/train_config.yaml --out runs/magp --budget-min 60
     magp_train ... --resume runs/magp/last.pt      # continue a run (weights, optimiser, step)
     magp_train ... --init magp_ros/weights/magp.safetensors   # start from shipped weights
+    magp_train --config magp_ros/weights/train_gpu.yaml --device cuda ...   # on a GPU
+
+The scenes are made on the CPU (`workers` processes); with `--device cuda` only the network
+runs on the GPU, so a GPU run wants many CPU cores for data (`train_gpu.yaml`). Checkpoints
+and exported weights are on the CPU either way, and a run resumes on either device.
 
 Method pieces: Metric Scale Equivariant Augmentation (t, D and ground truth scaled by the same
 alpha), Flexible Metric Conditioning (camera and depth dropped per view with p = 0.5, depth
@@ -49,6 +54,7 @@ class TrainConfig:
     w_conf: float = 0.05
     threads: int = 2
     workers: int = 1
+    device: str = "cpu"            # torch device of the network: cpu, cuda, cuda:N
     log_every: int = 25
     ckpt_every: int = 200
     model: dict = field(default_factory=dict)
@@ -136,6 +142,11 @@ def make_batch(seed, cfg: TrainConfig):
     }
 
 
+def _data_worker_init(_):
+    import cv2
+    cv2.setNumThreads(1)   # a scene per process: N processes, not N times OpenCV's pool
+
+
 class BatchStream(torch.utils.data.IterableDataset):
     def __init__(self, cfg, start):
         self.cfg, self.start = cfg, start
@@ -161,7 +172,7 @@ def gt_relative(batch, out):
     """Ground-truth poses in the model's reference frame (metres)."""
     T = batch["cam_to_world"]
     b = T.shape[0]
-    T_ref = T[torch.arange(b), out["ref"]]
+    T_ref = T[torch.arange(b, device=T.device), out["ref"]]
     return torch.linalg.inv(T_ref)[:, None] @ T
 
 
@@ -230,22 +241,49 @@ def load_config(path):
     return cfg
 
 
+def _on_cpu(state):
+    """A (nested) state dict with every tensor copied to the CPU: checkpoints load anywhere."""
+    if isinstance(state, torch.Tensor):
+        return state.detach().cpu()
+    if isinstance(state, dict):
+        return {k: _on_cpu(v) for k, v in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(_on_cpu(v) for v in state)
+    return state
+
+
 def save_weights(model, path, meta):
     """Shipped weights: safetensors with the config in the metadata; atomic rename."""
     from safetensors.torch import save_file
 
     tmp = path + ".tmp"
-    sd = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    sd = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     save_file(sd, tmp, metadata={"config": json.dumps(model.cfg.to_dict()), **{k: str(v) for k, v in meta.items()}})
     os.replace(tmp, path)
 
 
-def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, export=None, stop_step=None):
+def lr_at(cfg: TrainConfig, step, progress=None):
+    """Linear warm-up, then a cosine to 0 over `progress` (default: step / cfg.steps)."""
+    progress = step / cfg.steps if progress is None else progress
+    return cfg.lr * min(1.0, (step + 1) / cfg.warmup) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, export=None, stop_step=None,
+          anneal_by_budget=False):
+    """`anneal_by_budget`: the cosine ends at `budget_min` of this run's wall time or at
+    cfg.steps, whichever comes first, so that a run on a time budget (a GPU lease) stops
+    annealed, however many steps it managed."""
     os.makedirs(out_dir, exist_ok=True)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
+    dev = torch.device(cfg.device)
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {cfg.device!r}: this torch has no CUDA device "
+                             f"(torch {torch.__version__}); use --device cpu")
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
     model = MAGP(MAGPConfig(**cfg.model))
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, wall = 0, 0.0
     if init:
         from magp_ros.weights import load_state
@@ -255,30 +293,40 @@ def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, ex
             for name, prm in model.named_parameters():
                 if any(name.startswith(z) for z in cfg.zero_init):
                     prm.zero_()
+    model.to(dev)
+    # made after the move, so that its state lives on the device too
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     if resume:
         ck = torch.load(resume, map_location="cpu", weights_only=True)  # our own checkpoint; no pickle code
         model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["opt"])
+        opt.load_state_dict(ck["opt"])   # moves the state to the parameters' device
         step, wall = ck["step"], ck.get("wall", 0.0)
     print(f"params {sum(p.numel() for p in model.parameters()) / 1e6:.2f}M, start step {step}", flush=True)
 
     loader = torch.utils.data.DataLoader(BatchStream(cfg, step), batch_size=None, num_workers=cfg.workers,
-                                         prefetch_factor=4 if cfg.workers else None, persistent_workers=False)
+                                         prefetch_factor=4 if cfg.workers else None, persistent_workers=False,
+                                         pin_memory=dev.type == "cuda",
+                                         worker_init_fn=_data_worker_init if cfg.workers else None)
     log = open(os.path.join(out_dir, "log.jsonl"), "a")
     t0 = time.time()
     wall0 = wall
     model.train()
 
     def checkpoint():
-        ck = {"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "wall": wall,
-              "train_config": asdict(cfg)}
+        ck = {"model": _on_cpu(model.state_dict()), "opt": _on_cpu(opt.state_dict()), "step": step,
+              "wall": wall, "train_config": asdict(cfg)}
         torch.save(ck, os.path.join(out_dir, "last.pt.tmp"))
         os.replace(os.path.join(out_dir, "last.pt.tmp"), os.path.join(out_dir, "last.pt"))
         if export:
             save_weights(model, export, {"steps": step, "wall_s": round(wall), "train_config": json.dumps(asdict(cfg))})
 
     for batch in loader:
-        lr = cfg.lr * min(1.0, (step + 1) / cfg.warmup) * 0.5 * (1 + math.cos(math.pi * min(step / cfg.steps, 1.0)))
+        if dev.type != "cpu":
+            batch = {k: x.to(dev, non_blocking=True) for k, x in batch.items()}
+        progress = step / cfg.steps
+        if anneal_by_budget and budget_min:
+            progress = max(progress, (time.time() - t0) / (budget_min * 60))
+        lr = lr_at(cfg, step, progress)
         for g in opt.param_groups:
             g["lr"] = lr
         out = forward(model, batch)
@@ -313,11 +361,22 @@ def main(argv=None):
     ap.add_argument("--resume", help="checkpoint to continue from (last.pt)")
     ap.add_argument("--init", help="safetensors weights to start from")
     ap.add_argument("--export", help="write safetensors weights here at every checkpoint")
+    ap.add_argument("--device", help="torch device of the network (overrides the config's): cpu, cuda")
+    ap.add_argument("--workers", type=int, help="data processes (overrides the config's)")
+    ap.add_argument("--anneal-by-budget", action="store_true",
+                    help="end the cosine learning-rate schedule at --budget-min (or --steps, if sooner)")
     a = ap.parse_args(argv)
     cfg = load_config(a.config)
     if a.steps:
         cfg.steps = a.steps
-    train(cfg, a.out, budget_min=a.budget_min, resume=a.resume, init=a.init, export=a.export, stop_step=a.stop_step)
+    if a.device:
+        cfg.device = a.device
+    if a.workers is not None:
+        cfg.workers = a.workers
+    if a.anneal_by_budget and not a.budget_min:
+        ap.error("--anneal-by-budget needs --budget-min")
+    train(cfg, a.out, budget_min=a.budget_min, resume=a.resume, init=a.init, export=a.export, stop_step=a.stop_step,
+          anneal_by_budget=a.anneal_by_budget)
     return 0
 
 

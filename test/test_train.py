@@ -54,3 +54,24 @@ def test_shipped_training_configs_parse(tmp_path):
         if name.endswith('.yaml'):
             cfg = load_config(os.path.join(here, name))
             assert cfg.steps > 0 and cfg.sizes, name
+
+
+def test_the_budget_anneals_the_schedule_and_the_device_is_checked(tmp_path, monkeypatch):
+    """--anneal-by-budget ends the cosine at the time budget; a CUDA device torch lacks is a
+    clear error, not a crash inside the first step."""
+    import pytest
+    from magp_ros import train as tr
+    cfg = tiny(tmp_path, steps=1000, warmup=1)
+    assert tr.lr_at(cfg, 10) == pytest.approx(cfg.lr * 0.5 * (1 + np.cos(np.pi * 0.01)))
+    assert tr.lr_at(cfg, 10, progress=1.0) == 0.0
+    clock = iter(range(0, 10_000, 30))      # every time.time() call: 30 s later
+    monkeypatch.setattr(tr.time, 'time', lambda: float(next(clock)))
+    train(cfg, str(tmp_path / 'run'), budget_min=2.0, anneal_by_budget=True)
+    log = [json.loads(line) for line in open(tmp_path / 'run' / 'log.jsonl')]
+    assert len(log) < 10 and log[-1]['lr'] < 0.2 * cfg.lr   # stopped at 2 min, annealed
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match='no CUDA device'):
+            train(tiny(tmp_path, device='cuda'), str(tmp_path / 'gpu'), stop_step=1)
+    gpu = load_config(os.path.join(os.path.dirname(__file__), '..', 'magp_ros', 'weights',
+                                   'train_gpu.yaml'))
+    assert gpu.device == 'cuda' and gpu.workers > 1
