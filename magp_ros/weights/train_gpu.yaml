@@ -14,8 +14,9 @@
 # the pixels lie outside the hull of the rig-triangulated samples, at delta<1.25 0.505 against
 # 0.891 inside (session 7, MODEL_CARD known problem 1); only a better monocular network moves
 # them. The CPU runs saw 45k samples in all. Here the scenes are made by 14 CPU processes
-# (~55 two-view samples/s each at 128x96), the network trains on the GPU: the run sees several
-# times what all CPU runs saw, on the phase-3 recipe with some rig-feature depth.
+# (make_batch of this config: 38.6 samples/s, 1.2 batches of 32 a second, on one core here),
+# about 17 batches/s together if the device's cores match: 7 minutes would be ~220k samples,
+# about 5x what all CPU runs saw, on the phase-3 recipe with some rig-feature depth.
 seed: 7
 steps: 20000          # the schedule ends at --budget-min first (--anneal-by-budget)
 batch: 32
