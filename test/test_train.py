@@ -64,8 +64,9 @@ def test_the_budget_anneals_the_schedule_and_the_device_is_checked(tmp_path, mon
     cfg = tiny(tmp_path, steps=1000, warmup=1)
     assert tr.lr_at(cfg, 10) == pytest.approx(cfg.lr * 0.5 * (1 + np.cos(np.pi * 0.01)))
     assert tr.lr_at(cfg, 10, progress=1.0) == 0.0
-    clock = iter(range(0, 10_000, 30))      # every time.time() call: 30 s later
-    monkeypatch.setattr(tr.time, 'time', lambda: float(next(clock)))
+    import itertools
+    clock = itertools.count(0.0, 30.0)      # every time.time() call: 30 s later
+    monkeypatch.setattr(tr.time, 'time', lambda: next(clock))
     train(cfg, str(tmp_path / 'run'), budget_min=2.0, anneal_by_budget=True)
     log = [json.loads(line) for line in open(tmp_path / 'run' / 'log.jsonl')]
     assert len(log) < 10 and log[-1]['lr'] < 0.2 * cfg.lr   # stopped at 2 min, annealed
