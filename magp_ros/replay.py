@@ -462,8 +462,9 @@ def _input_topics(params, topics, warn=None):
 
 def _fast_zstd(writer, compression):
     """zstd level 1 for the mcap chunks instead of rosbags' default 3: on the node's outputs
-    (clouds, float depth) 2.02x smaller instead of 2.06x, at twice the speed (338 against 174
-    MB/s), and compressing is the replay's largest cost after the model. Readers need no
+    (packed clouds, float depth; 2x640x480) 1.52x smaller instead of 1.61x, in a third of the
+    time (17.6 against 54 ms a set), and compressing is the replay's largest cost after the
+    model. Readers need no
     setting: the level is not part of the format. Left as it is where rosbags' writer does
     not look as expected."""
     import functools
