@@ -1470,7 +1470,7 @@ def build_parser():
     ap.add_argument('--preview', metavar='PNG', help='write a preview image of one set')
     ap.add_argument('--overwrite', action='store_true', help='replace an existing OUTPUT')
     ap.add_argument('--compression', choices=('zstd', 'none'), default='zstd',
-                    help='mcap chunk compression of OUTPUT (default zstd, level 1: about 2x '
+                    help='mcap chunk compression of OUTPUT (default zstd, level 1: about 1.5x '
                          'smaller; none: faster to write)')
     ap.add_argument('-j', '--jobs', type=int, default=0, metavar='N',
                     help='worker processes running the model side by side (default 0: 2 on a '
