@@ -136,7 +136,8 @@ class PipelinePool:
         weakref.finalize(msg, self._cdr.pop, key, None)
 
     def _wire(self, msg):
-        return None if msg is None else (self._cdr.get(id(msg)) or _to_wire(self.ts, msg))
+        # None (a camera without depth) is never remembered; _to_wire passes it on
+        return self._cdr.get(id(msg)) or _to_wire(self.ts, msg)
 
     def submit(self, input_set):
         return self._ex.submit(_process, _map_set(input_set, self._wire))
