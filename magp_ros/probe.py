@@ -2,6 +2,7 @@
 
     python -m magp_ros.probe            # or: magp_eval --probe
     python -m magp_ros.probe --save-head magp_ros/weights/probe.safetensors
+    python -m magp_ros.probe --width 384 --height 288 --resolution 384   # 24x18 patch tokens
 
 On held-out synthetic scenes (seeds >= 2e9; MAGP trains on small seeds) with 2 cameras, a
 small head that reads only tokens (ProbeHead: learnable query tokens through MetricGrounding,
@@ -72,18 +73,30 @@ def token_grid(tokens_per_view, aspect=4 / 3):
     return best
 
 
+def _patch_uv(rows, cols, dtype, device):
+    """(rows*cols, 2) normalised (u, v) of the patch centres, row-major."""
+    vv, uu = torch.meshgrid((torch.arange(rows, dtype=dtype, device=device) + 0.5) / rows,
+                            (torch.arange(cols, dtype=dtype, device=device) + 0.5) / cols, indexing='ij')
+    return torch.stack([uu, vv], -1).reshape(-1, 2)
+
+
 class ProbeHead(nn.Module):
     """Reads geometry tokens (B,V,T,C) and two clicks (B,2,2) in view 0 (normalised u, v) and
     returns metres: 'centre' (B,3) of object 1 in the tokens' frame, 'centre2' (B,3),
-    'size' (B,3) object 1's edge lengths (descending) and 'distance' (B,) between the two.
+    'size' (B,3) object 1's edge lengths (descending) and 'distance' (B,) between the two;
+    and 'member_logits' (B,2,V*(T-1)), each patch's membership in each object.
 
     Learnable query tokens (half per clicked object, tagged with the click) read the tokens
     through MetricGrounding layers. Each query then points at tokens (an attention
-    distribution) and reads their anchors: a 3D point p and a depth d per object. The MLP
-    gives, per object, how far behind p along camera 0's ray the centre lies and the size, both
-    in units of d, and one global scale factor (1 at init; what a head must learn from priors
-    when the anchors are not metric). Everything is equivariant to a rigid change of world
-    frame, so a head cannot memorise where a scene's objects usually are.
+    distribution, pulled towards the click in the image and in 3D) and reads their anchors: a
+    3D point p and a depth d per object. A membership score per patch (trained on view 0's
+    object masks) gathers each object's patches in every view; the extents of its anchors
+    along their principal axes, and those of each pointer, are the size cues. The MLP gives,
+    per object, how far behind p along camera 0's ray the centre lies and the size, both in
+    units of d, and one global scale factor (1 at init; what a head must learn from priors
+    when the anchors are not metric). The geometric read-out is equivariant to a rigid change
+    of world frame; training changes the frame at random, so the learned parts cannot
+    memorise where a scene's objects usually are.
 
     Tokens get their patch position (Fourier features), a view-0 flag and click heat maps,
     inserted before the metric anchor channels (which MetricGrounding keeps in metres)."""
@@ -109,8 +122,18 @@ class ProbeHead(nn.Module):
         q = n_queries // 2
         self.pull = nn.Parameter(torch.log(torch.expm1(torch.logspace(math.log10(3.0), -1.5, q))).repeat(2))
         self.other_view = nn.Parameter(torch.tensor(-2.0))
+        # pull towards the clicked surface point in 3D, in units of its depth (scale-free, so
+        # every setting can use it): the pointers can gather an object across both views
+        self.near_3d = nn.Parameter(torch.full((n_queries,), -2.0))
         q = n_queries // 2
-        per_obj = dim * q + q + q * (q - 1) // 2
+        per_obj = dim * q + 3 * q + q * (q - 1) // 2 + 4
+        # membership: is a patch part of the clicked object? (its features against the object's
+        # queries, and scale-free geometry relative to the clicked point); trained on view 0's
+        # masks, it gathers the object in every view, and its points' extents measure the size
+        self.member_q = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, point_dim))
+        self.member_k = nn.Sequential(nn.LayerNorm(feat_dim), nn.Linear(feat_dim, point_dim))
+        self.member = nn.Sequential(nn.Linear(2 * point_dim + 7, 64), nn.GELU(), nn.Linear(64, 64), nn.GELU(),
+                                    nn.Linear(64, 1))
         self.out = nn.Sequential(nn.LayerNorm(per_obj), nn.Linear(per_obj, 128), nn.GELU(), nn.Linear(128, 4))
         self.log_scale = nn.Sequential(nn.LayerNorm(dim * n_queries), nn.Linear(dim * n_queries, 1))
         for m in (self.out[-1], self.log_scale[-1]):
@@ -126,9 +149,7 @@ class ProbeHead(nn.Module):
         if t != 1 + rows * cols:
             raise ValueError(f'{t} tokens per view do not fit a {rows}x{cols} patch grid + camera token')
         dt, dev = tokens.dtype, tokens.device
-        vv, uu = torch.meshgrid((torch.arange(rows, dtype=dt, device=dev) + 0.5) / rows,
-                                (torch.arange(cols, dtype=dt, device=dev) + 0.5) / cols, indexing='ij')
-        uv = torch.stack([uu, vv], -1).reshape(-1, 2)                                  # (N,2)
+        uv = _patch_uv(rows, cols, dt, dev)                                            # (N,2)
         pos = fourier_uv(uv, self.n_freq)                                              # (N,4f)
         pos = torch.cat([torch.zeros_like(pos[:1]), pos], 0)[None, None].expand(b, v, t, -1)
         view0 = torch.zeros(b, v, t, 1, dtype=dt, device=dev)
@@ -145,6 +166,8 @@ class ProbeHead(nn.Module):
         g, d2 = self.geo_features(tokens, grid, clicks)
         b, v, t, _ = g.shape
         m = METRIC_CHANNELS
+        rows, cols = grid
+        uv_patches = _patch_uv(rows, cols, g.dtype, g.device)
         h = self.queries[None] + self.click(fourier_uv(clicks, self.n_freq))[:, :, None]   # (B,2,n/2,D)
         h = h.reshape(b, -1, h.shape[-1])
         for ground, ffn in zip(self.ground, self.ffn):
@@ -160,16 +183,49 @@ class ProbeHead(nn.Module):
         pull = F.softplus(self.pull)[None, :, None]                                           # (1,Q,1)
         other = torch.cat([torch.zeros(t - 1, device=g.device), torch.ones((v - 1) * (t - 1), device=g.device)])
         logits = logits + pull * prior.repeat_interleave(q_per, 1) + self.other_view * other
+        anchors = g[:, :, 1:, -m:].reshape(b, v * (t - 1), m)
+        # the clicked surface point: view 0's anchors under the narrow heat map
+        heat0 = g[:, 0, 1:, -m - 4:-m - 2].transpose(1, 2)                                  # (B,2,N)
+        at_click = torch.einsum('bkn,bnc->bkc', heat0, g[:, 0, 1:, -m:]) / heat0.sum(-1, keepdim=True).clamp(min=1e-6)
+        near = ((anchors[:, None, :, :3] - at_click[:, :, None, :3]) ** 2).sum(-1)          # (B,2,V*N)
+        near = near / at_click[..., 3:].clamp(min=1e-3) ** 2
+        logits = logits - F.softplus(self.near_3d)[None, :, None] * near.repeat_interleave(q_per, 1)
         if view_mask is not None:
             keep = torch.as_tensor(view_mask, device=g.device)[:, :, None].expand(b, v, t - 1).reshape(b, -1)
             logits = logits.masked_fill(~keep[:, None], float('-inf'))
         alpha = logits.softmax(-1)
-        anchors = g[:, :, 1:, -m:].reshape(b, v * (t - 1), m)
         read = torch.einsum('bqn,bnc->bqc', alpha, anchors)                                  # (B,Q,4)
-        # extent of what each pointer covers: sqrt of the trace of its anchors' covariance
-        sq = torch.einsum('bqn,bn->bq', alpha, (anchors[..., :3] ** 2).sum(-1))
-        spread = (sq - (read[..., :3] ** 2).sum(-1)).clamp(min=0).add(1e-8).sqrt()            # (B,Q)
+        # extent of what each pointer covers along its principal axes: the square roots of its
+        # anchors' covariance eigenvalues (rigid-invariant; a box face's edges, up to sqrt(12))
+        rel = anchors[:, None, :, :3] - read[:, :, None, :3]                                  # (B,Q,N,3)
+        cov = torch.einsum('bqn,bqni,bqnj->bqij', alpha, rel, rel)
+        spread = torch.linalg.eigvalsh(cov + 1e-8 * torch.eye(3, dtype=cov.dtype, device=cov.device))
+        spread = spread.clamp(min=0).add(1e-8).sqrt()                                         # (B,Q,3)
         ho = h.reshape(b, 2, -1, h.shape[-1])                                                 # (B,2,q,D)
+        # membership of every patch in each clicked object, and the extents of its members
+        fk = self.member_k(g[:, :, 1:, :-m]).reshape(b, v * (t - 1), -1)                     # (B,N,P)
+        fq = self.member_q(ho.mean(2))                                                       # (B,2,P)
+        fc = torch.einsum('bkn,bnp->bkp', heat0, fk[:, :t - 1]) / heat0.sum(-1, keepdim=True).clamp(min=1e-6)
+        # offset from the click in view 0's patches (0 in the other views, which the flag marks)
+        duv = torch.zeros(b, 2, v * (t - 1), 3, dtype=g.dtype, device=g.device)
+        duv[:, :, :t - 1, :2] = (uv_patches[None, None] - clicks[:, :, None]) * torch.tensor([cols, rows], dtype=g.dtype, device=g.device)
+        duv[:, :, :t - 1, 2] = 1.0
+        dist = near.clamp(min=0).sqrt()                                                      # (B,2,N)
+        dz = anchors[:, None, :, 3] / at_click[..., 3:].clamp(min=1e-3) - 1.0                 # (B,2,N)
+        heat2 = torch.cat([g[:, :, 1:, -m - 4:-m - 2], g[:, :, 1:, -m - 2:-m]], -1).reshape(b, v * (t - 1), 2, 2)
+        mem_in = torch.cat([fk[:, None] * fq[:, :, None], fk[:, None] * fc[:, :, None], torch.log(dist + 1e-2)[..., None],
+                            dz.clamp(-5, 5)[..., None], heat2.permute(0, 2, 1, 3), duv], -1)  # (B,2,N,2P+7)
+        member_logits = self.member(mem_in)[..., 0]                                          # (B,2,N)
+        wm = torch.sigmoid(member_logits)
+        if view_mask is not None:
+            wm = wm * keep[:, None].to(wm.dtype)
+        mass = wm.sum(-1, keepdim=True)                                                      # (B,2,1)
+        wn = wm / mass.clamp(min=1e-6)
+        mc = torch.einsum('bkn,bnc->bkc', wn, anchors[..., :3])
+        mrel = anchors[:, None, :, :3] - mc[:, :, None]
+        mcov = torch.einsum('bkn,bkni,bknj->bkij', wn, mrel, mrel)
+        mext = torch.linalg.eigvalsh(mcov + 1e-8 * torch.eye(3, dtype=mcov.dtype, device=mcov.device))
+        mext = mext.clamp(min=0).add(1e-8).sqrt()                                           # (B,2,3)
         w = self.mix(ho).softmax(2)                                                           # (B,2,q,1)
         pts = read[..., :3].reshape(b, 2, -1, 3)
         read = (w * read.reshape(b, 2, -1, m)).sum(2)                                         # (B,2,4)
@@ -177,7 +233,8 @@ class ProbeHead(nn.Module):
         # rigid-invariant, scale-free shape cues: spreads and pointer-to-pointer distances / d
         iu = torch.triu_indices(pts.shape[2], pts.shape[2], 1, device=g.device)
         pair = (pts[:, :, :, None] - pts[:, :, None]).norm(dim=-1)[:, :, iu[0], iu[1]]        # (B,2,q(q-1)/2)
-        shape = torch.log(torch.cat([spread.reshape(b, 2, -1), pair], -1) / d + 1e-2)
+        shape = torch.log(torch.cat([spread.reshape(b, 2, -1), pair, mext], -1) / d + 1e-2)
+        shape = torch.cat([shape, torch.log(mass + 1.0)], -1)                                 # (B,2,3q+q(q-1)/2+4)
         y = self.out(torch.cat([ho.flatten(2), shape], -1))                                   # (B,2,4)
         cam0 = g[:, 0, 0, -m:-1]                                                              # camera 0 centre
         ray = F.normalize(p - cam0[:, None], dim=-1)
@@ -185,7 +242,7 @@ class ProbeHead(nn.Module):
         centre = scale * (p + y[..., :1] * d * ray)
         size = scale[:, 0] * d[:, 0] * (y[:, 0, 1:] - 2.0).exp()
         return {'centre': centre[:, 0], 'centre2': centre[:, 1], 'size': size,
-                'distance': (centre[:, 0] - centre[:, 1]).norm(dim=-1)}
+                'distance': (centre[:, 0] - centre[:, 1]).norm(dim=-1), 'member_logits': member_logits}
 
 
 def save_head(head, path, meta):
@@ -252,40 +309,50 @@ def clickable(rec, min_frac):
     return np.flatnonzero(counts >= min_frac * ids.size)
 
 
-def click_pool(rec, min_frac):
+def click_pool(rec, min_frac, grid=None):
     """Per clickable object of a scene: centre, sorted dims, the most interior pixel of its
     mask in view 0 and the pixels of its interior half (distance to the mask's edge >= half
-    the largest), as normalised (u, v). Training draws clicks and object pairs from these."""
+    the largest), as normalised (u, v). Training draws clicks and object pairs from these.
+    With grid (rows, cols): 'member', the fraction of each of view 0's patches the object
+    covers (n_objects, rows*cols), what the head's membership learns."""
     import cv2
 
     ids = rec['object_id0']
     h, w = ids.shape
     objs = clickable(rec, min_frac)
-    best, near = [], []
+    best, near, member = [], [], []
     for o in objs:
+        if grid is not None:
+            member.append(cv2.resize((ids == o).astype(np.float32), grid[::-1], interpolation=cv2.INTER_AREA).ravel())
         dist = cv2.distanceTransform(np.pad(ids == o, 1).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
         v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
         best.append([(u + 0.5) / w, (v + 0.5) / h])
         vs, us = np.nonzero(dist >= 0.5 * dist.max())
         near.append(np.stack([(us + 0.5) / w, (vs + 0.5) / h], -1).astype(np.float32))
-    return dict(objects=objs, centre=rec['obj_centre'][objs], size=np.sort(rec['obj_dims'][objs], 1)[:, ::-1].copy(),
+    pool = dict(objects=objs, centre=rec['obj_centre'][objs], size=np.sort(rec['obj_dims'][objs], 1)[:, ::-1].copy(),
                 best=np.array(best, np.float32).reshape(-1, 2), near=near)
+    if grid is not None:
+        pool['member'] = np.array(member, np.float32).reshape(len(objs), -1)
+    return pool
 
 
-def pick_targets(rec, min_frac):
+def pick_targets(rec, min_frac, grid=None):
     """The test question of a scene (None when fewer than two objects are clickable): two
     objects drawn by the scene's seed, each clicked at its most interior pixel in view 0 (what
     a 2D detector's box centre or a user's click gives), as normalised (u, v)."""
-    pool = click_pool(rec, min_frac)
+    pool = click_pool(rec, min_frac, grid)
     if len(pool['objects']) < 2:
         return None
     rng = np.random.default_rng([int(rec['seed']), 7])
     i, j = rng.choice(len(pool['objects']), 2, replace=False)
     c1, c2 = pool['centre'][i], pool['centre'][j]
     T0 = rec['cam_to_world'][0]
-    return dict(clicks=pool['best'][[i, j]], centre=c1, centre2=c2, size=pool['size'][i],
-                distance=float(np.linalg.norm(c1 - c2)), cam0=T0,
-                cam_distance=float(np.linalg.norm(c1 - T0[:3, 3])), pool=pool)
+    out = dict(clicks=pool['best'][[i, j]], centre=c1, centre2=c2, size=pool['size'][i],
+               distance=float(np.linalg.norm(c1 - c2)), cam0=T0,
+               cam_distance=float(np.linalg.norm(c1 - T0[:3, 3])), pool=pool)
+    if 'member' in pool:
+        out['member'] = pool['member'][[i, j]]
+    return out
 
 
 def compute_tokens(rec, s, seed):
@@ -299,7 +366,7 @@ def compute_tokens(rec, s, seed):
     return a.astype(np.float32), b.astype(np.float32)
 
 
-def build_split(rec, seed0, n, cache_dir, width, height, min_frac, log=print):
+def build_split(rec, seed0, n, cache_dir, width, height, min_frac, grid=None, log=print):
     """n usable scenes (kinds in turn) from seeds seed0, seed0+1, ...; cached per seed."""
     os.makedirs(cache_dir, exist_ok=True)
     items, seed, t0, computed = [], seed0, time.perf_counter(), 0
@@ -320,7 +387,7 @@ def build_split(rec, seed0, n, cache_dir, width, height, min_frac, log=print):
                 if computed % 25 == 0:
                     log(f'  tokens for {len(items) + 1}/{n} scenes ({time.perf_counter() - t0:.0f} s)')
             np.savez(path, **item)
-        tg = pick_targets(item, min_frac) if 'tok_a' in item else None
+        tg = pick_targets(item, min_frac, grid) if 'tok_a' in item else None
         if tg is not None:
             items.append({k: v if k == 'pool' else np.asarray(v) for k, v in {**item, **tg}.items()
                           if k not in ('object_id0', 'obj_centre', 'obj_dims')})
@@ -351,7 +418,7 @@ def setting_data(d, setting):
     return dict(tokens=f32(tok), norm=f32(norm), frame=frame_t, cam0=f32(d['cam0'][:, :3, 3]), pool=d['pool'],
                 clicks=f32(d['clicks']), centre=_apply(frame_t, f32(d['centre'])),
                 centre2=_apply(frame_t, f32(d['centre2'])), size=f32(d['size']), distance=f32(d['distance']),
-                cam_distance=f32(d['cam_distance']))
+                cam_distance=f32(d['cam_distance']), **({'member': f32(d['member'])} if 'member' in d else {}))
 
 
 def _apply(T, x):
@@ -361,7 +428,7 @@ def _apply(T, x):
 def sample_questions(batch, idx, gen):
     """Training questions: a random pair of clickable objects per scene, each clicked at a
     random pixel of its interior half (more questions than scenes; tokens stay the same)."""
-    clicks, c1, c2, size = [], [], [], []
+    clicks, c1, c2, size, member = [], [], [], [], []
     for k in idx.tolist():
         pool = batch['pool'][k]
         n = len(pool['objects'])
@@ -372,10 +439,15 @@ def sample_questions(batch, idx, gen):
         c1.append(pool['centre'][i])
         c2.append(pool['centre'][j])
         size.append(pool['size'][i])
+        if 'member' in pool:
+            member.append(pool['member'][[i, j]])
     f32 = lambda a: torch.from_numpy(np.asarray(a, np.float32))  # noqa: E731
     c1w, c2w = f32(c1), f32(c2)
-    return f32(clicks), dict(centre=_apply(batch['frame'][idx], c1w), centre2=_apply(batch['frame'][idx], c2w),
-                             size=f32(size), distance=(c1w - c2w).norm(dim=1)), (c1w - batch['cam0'][idx]).norm(dim=1)
+    tgt = dict(centre=_apply(batch['frame'][idx], c1w), centre2=_apply(batch['frame'][idx], c2w),
+               size=f32(size), distance=(c1w - c2w).norm(dim=1))
+    if len(member) == len(c1):
+        tgt['member'] = f32(member)                                                   # (B,2,rows*cols)
+    return f32(clicks), tgt, (c1w - batch['cam0'][idx]).norm(dim=1)
 
 
 def prepare(batch, idx, gen=None):
@@ -409,7 +481,12 @@ def loss_fn(pred, tgt, cam_distance):
     w = 1.0 / cam_distance.clamp(min=0.1)
     per = ((pred['centre'] - tgt['centre']).norm(dim=1) + (pred['centre2'] - tgt['centre2']).norm(dim=1)
            + (pred['size'] - tgt['size']).abs().sum(1) + (pred['distance'] - tgt['distance']).abs())
-    return (per * w).mean()
+    loss = (per * w).mean()
+    if 'member' in tgt:
+        # which of view 0's patches belong to each clicked object (soft: covered fraction)
+        n0 = tgt['member'].shape[-1]
+        loss = loss + F.binary_cross_entropy_with_logits(pred['member_logits'][..., :n0], tgt['member'])
+    return loss
 
 
 def train_head(data, grid, token_dim, steps, batch_size, lr, seed, log=print):
@@ -445,24 +522,61 @@ def evaluate(head, data, grid, kinds):
     size = (pred['size'] - tgt['size']).abs().mean(1).numpy()
     dist = (pred['distance'] - tgt['distance']).abs().numpy()
     rel = pos / data['cam_distance'].numpy()
-    return per_bucket(kinds, pos=pos, size=size, distance=dist, rel=rel)
+    out = per_bucket(kinds, pos=pos, size=size, distance=dist, rel=rel)
+    if 'member' in data:
+        # how well the membership finds the clicked objects' patches in view 0 (IoU at 0.5)
+        n0 = data['member'].shape[-1]
+        found, true = pred['member_logits'][..., :n0] > 0, data['member'] > 0.5
+        iou = ((found & true).sum(-1) / (found | true).sum(-1).clamp(min=1)).mean(1).numpy()
+        for bucket, m in _buckets(kinds).items():
+            if bucket in out:
+                out[bucket]['member_iou'] = float(iou[m].mean())
+    return out
+
+
+def _buckets(kinds):
+    kinds = np.asarray(kinds)
+    return {'tabletop/bin/shelf': np.isin(kinds, SMALL_KINDS), 'room': kinds == 'room',
+            'all': np.ones(len(kinds), bool)}
 
 
 def per_bucket(kinds, **err):
-    kinds = np.asarray(kinds)
-    buckets = {'tabletop/bin/shelf': np.isin(kinds, SMALL_KINDS), 'room': kinds == 'room',
-               'all': np.ones(len(kinds), bool)}
+    """Means (and the position median) per bucket, in cm / %; None where a row has no figure."""
+    def fig(x):
+        return float(x * 100) if np.isfinite(x) else None
+
     out = {}
-    for name, m in buckets.items():
+    for name, m in _buckets(kinds).items():
         if not m.any():
             continue
         out[name] = dict(n=int(m.sum()),
-                         position_cm=float(err['pos'][m].mean() * 100),
-                         position_median_cm=float(np.median(err['pos'][m]) * 100),
-                         size_cm=float(err['size'][m].mean() * 100),
-                         distance_cm=float(err['distance'][m].mean() * 100),
-                         position_pct_of_cam_distance=float(err['rel'][m].mean() * 100))
+                         position_cm=fig(err['pos'][m].mean()),
+                         position_median_cm=fig(np.median(err['pos'][m])),
+                         size_cm=fig(err['size'][m].mean()),
+                         distance_cm=fig(err['distance'][m].mean()),
+                         position_pct_of_cam_distance=fig(err['rel'][m].mean()))
     return out
+
+
+def mask_extent_reference(test, kinds):
+    """Reference row for size only: what one view's patch anchors show of an object found
+    perfectly. The object's true mask in view 0 picks the patches (covered fraction >= 0.5);
+    their (a) anchors' extents along their principal axes (max - min, sorted) are the size,
+    with no learning: coarse patches blur small objects, and a room object's hidden depth is
+    not seen (a learned head can correct that from priors)."""
+    m = METRIC_CHANNELS
+    err = np.full(len(kinds), np.nan)
+    for k in range(len(kinds)):
+        sel = test['member'][k, 0] >= 0.5
+        p = test['tok_a'][k, 0, 1:, -m:-1][sel].astype(np.float64)
+        e = np.zeros(3)
+        if len(p) >= 2:
+            c = p - p.mean(0)
+            q = c @ np.linalg.svd(c, full_matrices=False)[2].T
+            e[:q.shape[1]] = np.sort(q.max(0) - q.min(0))[::-1]
+        err[k] = np.abs(e - test['size'][k]).mean()
+    nan = np.full(len(kinds), np.nan)
+    return per_bucket(kinds, pos=nan, size=err, distance=nan, rel=nan)
 
 
 def prior_baseline(train, test, kinds):
@@ -491,14 +605,17 @@ def markdown(results, meta):
     lines = ['| setting | scenes | position error (cm) | size error (cm) | distance error (cm) | position / camera distance |',
              '|---|---|---|---|---|---|']
     names = dict(SETTINGS, prior='reference: training mean per bucket (no tokens)')
-    for key in ('a', 'b', 'c', 'prior'):
+    names['mask'] = "reference: view 0's true object mask over the (a) anchors, their extents (size only)"
+    cell = lambda x, fmt: '—' if x is None else fmt.format(x)  # noqa: E731
+    for key in ('a', 'b', 'c', 'prior', 'mask'):
         if key not in results:
             continue
         for bucket, r in results[key].items():
             if bucket == 'all':
                 continue
-            lines.append(f'| ({key}) {names[key]} | {bucket} ({r["n"]}) | {r["position_cm"]:.1f} | '
-                         f'{r["size_cm"]:.1f} | {r["distance_cm"]:.1f} | {r["position_pct_of_cam_distance"]:.1f}% |')
+            lines.append(f'| ({key}) {names[key]} | {bucket} ({r["n"]}) | {cell(r["position_cm"], "{:.1f}")} | '
+                         f'{r["size_cm"]:.1f} | {cell(r["distance_cm"], "{:.1f}")} | '
+                         f'{cell(r["position_pct_of_cam_distance"], "{:.1f}%")} |')
     return '\n'.join(lines)
 
 
@@ -526,7 +643,7 @@ def run(args, log=print):
 
     t0 = time.perf_counter()
     torch.manual_seed(0)  # only matters for weights='random'
-    rec = Reconstructor(weights=args.weights, num_threads=args.threads)
+    rec = Reconstructor(weights=args.weights, num_threads=args.threads, resolution=args.resolution or None)
     w_in, h_in = rec.input_size
     grid = (h_in // rec.cfg.patch, w_in // rec.cfg.patch)
     tag = f'{_weights_tag(rec, args.weights)}_{args.width}x{args.height}_r{rec.resolution}'
@@ -534,9 +651,9 @@ def run(args, log=print):
     log(f'probe: weights {args.weights or "shipped"} ({tag}), {args.train} train / {args.test} test scenes, '
         f'{args.width}x{args.height}, model {w_in}x{h_in}, {rec.tokens_per_view} tokens/view x {rec.token_dim} ch')
     train = stack(build_split(rec, TRAIN_SEED0, args.train, os.path.join(cache, 'train'),
-                              args.width, args.height, args.min_frac, log))
+                              args.width, args.height, args.min_frac, grid, log))
     test = stack(build_split(rec, TEST_SEED0, args.test, os.path.join(cache, 'test'),
-                             args.width, args.height, args.min_frac, log))
+                             args.width, args.height, args.min_frac, grid, log))
     t_tokens = time.perf_counter() - t0
     log(f'  tokens ready ({t_tokens:.0f} s)')
 
@@ -547,10 +664,11 @@ def run(args, log=print):
         results[key] = evaluate(head, setting_data(test, key), grid, test['kind'])
         heads[key] = head
     results['prior'] = prior_baseline(train, test, test['kind'])
+    results['mask'] = mask_extent_reference(test, test['kind'])
 
     meta = dict(weights=args.weights or 'shipped', weights_tag=tag, train_scenes=args.train, test_scenes=args.test,
                 train_seeds=f'{TRAIN_SEED0}..', test_seeds=f'{TEST_SEED0}..', image=[args.width, args.height],
-                model_input=[w_in, h_in], grid=list(grid), steps=args.steps, batch=args.batch, lr=args.lr,
+                resolution=rec.resolution, model_input=[w_in, h_in], grid=list(grid), steps=args.steps, batch=args.batch, lr=args.lr,
                 min_frac=args.min_frac, seconds_tokens=round(t_tokens, 1),
                 seconds_total=round(time.perf_counter() - t0, 1), threads=args.threads)
     report = dict(meta=meta, settings=SETTINGS, results=results, targets=verdict(results))
@@ -579,6 +697,9 @@ def add_arguments(p):
     p.add_argument('--test', type=int, default=100, help='test scenes (default 100)')
     p.add_argument('--width', type=int, default=192)
     p.add_argument('--height', type=int, default=144)
+    p.add_argument('--resolution', type=int, default=0,
+                   help="the network's input width, as the node's `resolution` parameter (default 0: "
+                        "the weights'); patch tokens are this / 16 across")
     p.add_argument('--min-frac', type=float, default=0.01,
                    help='a clicked object covers at least this fraction of view 0 (default 0.01)')
     p.add_argument('--steps', type=int, default=2000)

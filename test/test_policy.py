@@ -206,6 +206,36 @@ def test_probe_questions_click_on_their_objects_and_frames_agree():
                 u, v = c.numpy() * [96, 72] - 0.5
                 o = int(ids[int(round(v)), int(round(u))])
                 np.testing.assert_allclose(s['objects'][o]['centre'], centre.numpy(), atol=1e-5)
+        # the membership targets: each patch's covered fraction of the object (8x8-pixel patches)
+        pool = probe.click_pool(rec, 0.01, grid=(9, 12))
+        for o, frac in zip(pool['objects'], pool['member']):
+            assert frac.shape == (9 * 12,) and frac.min() >= 0 and frac.max() <= 1 + 1e-6
+            assert np.isclose(frac.sum() * 64, (ids == o).sum(), rtol=1e-4)
+            patch = frac.reshape(9, 12)
+            r, c = np.unravel_index(int(np.argmax(patch)), patch.shape)
+            assert (ids[8 * r:8 * r + 8, 8 * c:8 * c + 8] == o).mean() == pytest.approx(patch[r, c])
         if found == 2:
             break
     assert found == 2
+
+
+def test_mask_reference_measures_the_masked_anchors_extents():
+    """The size-only reference row: the masked patches' anchors' extents along their principal
+    axes, whatever the frame (here a 20 x 10 cm rectangle of anchors, rotated)."""
+    import numpy as np
+    from magp_ros import probe
+
+    rows, cols, c = 4, 6, 12
+    tok = np.zeros((1, 2, 1 + rows * cols, c), np.float32)
+    uu, vv = np.meshgrid(np.linspace(0, 0.2, cols), np.linspace(0, 0.1, rows))
+    pts = np.stack([uu.ravel(), vv.ravel(), np.zeros(rows * cols)], -1)
+    a = 0.7
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    tok[0, 0, 1:, -4:-1] = pts @ R.T + [1.0, 2.0, 0.5]
+    member = np.ones((1, 2, rows * cols), np.float32)
+    test = dict(tok_a=tok, member=member, size=np.array([[0.2, 0.1, 0.0]]))
+    r = probe.mask_extent_reference(test, np.array(['tabletop']))
+    assert r['all']['size_cm'] == pytest.approx(0.0, abs=1e-3)
+    assert r['all']['position_cm'] is None
+    test['size'] = np.array([[0.23, 0.1, 0.03]])
+    assert probe.mask_extent_reference(test, np.array(['room']))['room']['size_cm'] == pytest.approx(2.0, abs=1e-3)
