@@ -80,6 +80,17 @@ def _patch_uv(rows, cols, dtype, device):
     return torch.stack([uu, vv], -1).reshape(-1, 2)
 
 
+def principal_extents(weights, points):
+    """weights (B,K,N) summing to 1 over N, points (B,N,3) -> (B,K,3): the square roots of
+    the weighted covariance's eigenvalues, ascending (rigid-invariant; uniform samples of a
+    segment of length L give L / sqrt(12))."""
+    mean = torch.einsum('bkn,bnc->bkc', weights, points)
+    rel = points[:, None] - mean[:, :, None]                                               # (B,K,N,3)
+    cov = torch.einsum('bkn,bkni,bknj->bkij', weights, rel, rel)
+    eig = torch.linalg.eigvalsh(cov + 1e-8 * torch.eye(3, dtype=cov.dtype, device=cov.device))
+    return eig.clamp(min=0).add(1e-8).sqrt()
+
+
 class ProbeHead(nn.Module):
     """Reads geometry tokens (B,V,T,C) and two clicks (B,2,2) in view 0 (normalised u, v) and
     returns metres: 'centre' (B,3) of object 1 in the tokens' frame, 'centre2' (B,3),
@@ -195,12 +206,7 @@ class ProbeHead(nn.Module):
             logits = logits.masked_fill(~keep[:, None], float('-inf'))
         alpha = logits.softmax(-1)
         read = torch.einsum('bqn,bnc->bqc', alpha, anchors)                                  # (B,Q,4)
-        # extent of what each pointer covers along its principal axes: the square roots of its
-        # anchors' covariance eigenvalues (rigid-invariant; a box face's edges, up to sqrt(12))
-        rel = anchors[:, None, :, :3] - read[:, :, None, :3]                                  # (B,Q,N,3)
-        cov = torch.einsum('bqn,bqni,bqnj->bqij', alpha, rel, rel)
-        spread = torch.linalg.eigvalsh(cov + 1e-8 * torch.eye(3, dtype=cov.dtype, device=cov.device))
-        spread = spread.clamp(min=0).add(1e-8).sqrt()                                         # (B,Q,3)
+        spread = principal_extents(alpha, anchors[..., :3])                                  # (B,Q,3)
         ho = h.reshape(b, 2, -1, h.shape[-1])                                                 # (B,2,q,D)
         # membership of every patch in each clicked object, and the extents of its members
         fk = self.member_k(g[:, :, 1:, :-m]).reshape(b, v * (t - 1), -1)                     # (B,N,P)
@@ -220,12 +226,7 @@ class ProbeHead(nn.Module):
         if view_mask is not None:
             wm = wm * keep[:, None].to(wm.dtype)
         mass = wm.sum(-1, keepdim=True)                                                      # (B,2,1)
-        wn = wm / mass.clamp(min=1e-6)
-        mc = torch.einsum('bkn,bnc->bkc', wn, anchors[..., :3])
-        mrel = anchors[:, None, :, :3] - mc[:, :, None]
-        mcov = torch.einsum('bkn,bkni,bknj->bkij', wn, mrel, mrel)
-        mext = torch.linalg.eigvalsh(mcov + 1e-8 * torch.eye(3, dtype=mcov.dtype, device=mcov.device))
-        mext = mext.clamp(min=0).add(1e-8).sqrt()                                           # (B,2,3)
+        mext = principal_extents(wm / mass.clamp(min=1e-6), anchors[..., :3])                # (B,2,3)
         w = self.mix(ho).softmax(2)                                                           # (B,2,q,1)
         pts = read[..., :3].reshape(b, 2, -1, 3)
         read = (w * read.reshape(b, 2, -1, m)).sum(2)                                         # (B,2,4)

@@ -239,3 +239,23 @@ def test_mask_reference_measures_the_masked_anchors_extents():
     assert r['all']['position_cm'] is None
     test['size'] = np.array([[0.23, 0.1, 0.03]])
     assert probe.mask_extent_reference(test, np.array(['room']))['room']['size_cm'] == pytest.approx(2.0, abs=1e-3)
+
+
+def test_principal_extents_are_rigid_invariant():
+    """The head's size cue: a 30 x 10 cm rectangle of points, uniformly weighted, has
+    extents L / sqrt(12) along its axes, in any frame; weights restrict it to a part."""
+    from magp_ros.probe import principal_extents
+
+    u, v = torch.meshgrid(torch.linspace(0, 0.3, 31), torch.linspace(0, 0.1, 11), indexing='ij')
+    pts = torch.stack([u.flatten(), v.flatten(), torch.zeros(u.numel())], -1)[None].double()
+    w = torch.full((1, 1, pts.shape[1]), 1.0 / pts.shape[1], dtype=torch.float64)
+    ext = principal_extents(w, pts)[0, 0]
+    # discrete uniform samples: sqrt((n^2 - 1) / 12) * spacing
+    assert torch.allclose(ext[1:], torch.tensor([0.01 * math.sqrt(120 / 12), 0.01 * math.sqrt(960 / 12)],
+                                                dtype=torch.float64), atol=1e-6)
+    a = 1.1
+    R = torch.tensor([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]], dtype=torch.float64)
+    assert torch.allclose(principal_extents(w, pts @ R.T + 3.0), ext, atol=1e-6)
+    half = (pts[0, :, 0] <= 0.15 + 1e-9).double()
+    ext_half = principal_extents((half / half.sum())[None, None], pts)[0, 0]
+    assert ext_half[2] < 0.6 * ext[2] and torch.isclose(ext_half[1], ext[1], atol=1e-6)
