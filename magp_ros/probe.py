@@ -214,13 +214,15 @@ class ProbeHead(nn.Module):
         fc = torch.einsum('bkn,bnp->bkp', heat0, fk[:, :t - 1]) / heat0.sum(-1, keepdim=True).clamp(min=1e-6)
         # offset from the click in view 0's patches (0 in the other views, which the flag marks)
         duv = torch.zeros(b, 2, v * (t - 1), 3, dtype=g.dtype, device=g.device)
-        duv[:, :, :t - 1, :2] = (uv_patches[None, None] - clicks[:, :, None]) * torch.tensor([cols, rows], dtype=g.dtype, device=g.device)
+        in_patches = torch.tensor([cols, rows], dtype=g.dtype, device=g.device)
+        duv[:, :, :t - 1, :2] = (uv_patches[None, None] - clicks[:, :, None]) * in_patches
         duv[:, :, :t - 1, 2] = 1.0
         dist = near.clamp(min=0).sqrt()                                                      # (B,2,N)
         dz = anchors[:, None, :, 3] / at_click[..., 3:].clamp(min=1e-3) - 1.0                 # (B,2,N)
-        heat2 = torch.cat([g[:, :, 1:, -m - 4:-m - 2], g[:, :, 1:, -m - 2:-m]], -1).reshape(b, v * (t - 1), 2, 2)
-        mem_in = torch.cat([fk[:, None] * fq[:, :, None], fk[:, None] * fc[:, :, None], torch.log(dist + 1e-2)[..., None],
-                            dz.clamp(-5, 5)[..., None], heat2.permute(0, 2, 1, 3), duv], -1)  # (B,2,N,2P+7)
+        # each object's own click heat maps (narrow, broad); channels: narrow 1, 2, broad 1, 2
+        heat = g[:, :, 1:, -m - 4:-m].reshape(b, v * (t - 1), 2, 2).permute(0, 3, 1, 2)     # (B,2,N,2)
+        mem_in = torch.cat([fk[:, None] * fq[:, :, None], fk[:, None] * fc[:, :, None],
+                            torch.log(dist + 1e-2)[..., None], dz.clamp(-5, 5)[..., None], heat, duv], -1)  # (B,2,N,2P+7)
         member_logits = self.member(mem_in)[..., 0]                                          # (B,2,N)
         wm = torch.sigmoid(member_logits)
         if view_mask is not None:

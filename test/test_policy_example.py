@@ -71,7 +71,7 @@ def test_example_publishes_metric_target_position(magp_executable, ros_env, tmp_
             p = np.array([msg.point.x, msg.point.y, msg.point.z])
             assert np.isfinite(p).all()
             # metric, in the world frame: near the clicked object's true centre (the probe
-            # head's mean tabletop error is ~5 cm; 5 cm on this scene)
+            # head's mean tabletop error is ~5 cm; 13 cm on this scene)
             err = np.linalg.norm(p - centre)
             assert err < 0.15, (p, centre, err)
         assert example.stop(signal.SIGINT) == 0
