@@ -73,13 +73,6 @@ def token_grid(tokens_per_view, aspect=4 / 3):
     return best
 
 
-def _patch_uv(rows, cols, dtype, device):
-    """(rows*cols, 2) normalised (u, v) of the patch centres, row-major."""
-    vv, uu = torch.meshgrid((torch.arange(rows, dtype=dtype, device=device) + 0.5) / rows,
-                            (torch.arange(cols, dtype=dtype, device=device) + 0.5) / cols, indexing='ij')
-    return torch.stack([uu, vv], -1).reshape(-1, 2)
-
-
 def principal_extents(weights, points):
     """weights (B,K,N) summing to 1 over N, points (B,N,3) -> (B,K,3): the square roots of
     the weighted covariance's eigenvalues, ascending (rigid-invariant; uniform samples of a
@@ -154,31 +147,33 @@ class ProbeHead(nn.Module):
     def geo_features(self, tokens, grid, clicks):
         """tokens (B,V,T,C) -> (B,V,T,C + 4*n_freq + 1 + 4): learned channels, patch position,
         a view-0 flag, a heat map of each click over view 0's patches (two widths), then the
-        metric anchors, untouched."""
+        metric anchors, untouched; and each view-0 patch centre's offset from each click, in
+        patches (B,2,N,2)."""
         b, v, t, c = tokens.shape
         rows, cols = grid
         if t != 1 + rows * cols:
             raise ValueError(f'{t} tokens per view do not fit a {rows}x{cols} patch grid + camera token')
         dt, dev = tokens.dtype, tokens.device
-        uv = _patch_uv(rows, cols, dt, dev)                                            # (N,2)
+        vv, uu = torch.meshgrid((torch.arange(rows, dtype=dt, device=dev) + 0.5) / rows,
+                                (torch.arange(cols, dtype=dt, device=dev) + 0.5) / cols, indexing='ij')
+        uv = torch.stack([uu, vv], -1).reshape(-1, 2)                                  # (N,2)
         pos = fourier_uv(uv, self.n_freq)                                              # (N,4f)
         pos = torch.cat([torch.zeros_like(pos[:1]), pos], 0)[None, None].expand(b, v, t, -1)
         view0 = torch.zeros(b, v, t, 1, dtype=dt, device=dev)
         view0[:, 0] = 1.0
-        # squared distance of each view-0 patch centre to each click, in patches
-        d2 = (((uv[None, None] - clicks[:, :, None]) * torch.tensor([cols, rows], dtype=dt, device=dev)) ** 2).sum(-1)
+        # offset and squared distance of each view-0 patch centre to each click, in patches
+        offset = (uv[None, None] - clicks[:, :, None]) * torch.tensor([cols, rows], dtype=dt, device=dev)
+        d2 = (offset ** 2).sum(-1)
         heat = torch.cat([torch.exp(-d2 / (2 * 0.5 ** 2)), torch.exp(-d2 / (2 * 1.5 ** 2))], 1)   # (B,4,N)
         heat_all = torch.zeros(b, v, t, 4, dtype=dt, device=dev)
         heat_all[:, 0, 1:] = heat.transpose(1, 2)
         m = METRIC_CHANNELS
-        return torch.cat([tokens[..., :c - m], pos, view0, heat_all, tokens[..., c - m:]], -1), d2
+        return torch.cat([tokens[..., :c - m], pos, view0, heat_all, tokens[..., c - m:]], -1), d2, offset
 
     def forward(self, tokens, clicks, grid, view_mask=None):
-        g, d2 = self.geo_features(tokens, grid, clicks)
+        g, d2, offset = self.geo_features(tokens, grid, clicks)
         b, v, t, _ = g.shape
         m = METRIC_CHANNELS
-        rows, cols = grid
-        uv_patches = _patch_uv(rows, cols, g.dtype, g.device)
         h = self.queries[None] + self.click(fourier_uv(clicks, self.n_freq))[:, :, None]   # (B,2,n/2,D)
         h = h.reshape(b, -1, h.shape[-1])
         for ground, ffn in zip(self.ground, self.ffn):
@@ -214,8 +209,7 @@ class ProbeHead(nn.Module):
         fc = torch.einsum('bkn,bnp->bkp', heat0, fk[:, :t - 1]) / heat0.sum(-1, keepdim=True).clamp(min=1e-6)
         # offset from the click in view 0's patches (0 in the other views, which the flag marks)
         duv = torch.zeros(b, 2, v * (t - 1), 3, dtype=g.dtype, device=g.device)
-        in_patches = torch.tensor([cols, rows], dtype=g.dtype, device=g.device)
-        duv[:, :, :t - 1, :2] = (uv_patches[None, None] - clicks[:, :, None]) * in_patches
+        duv[:, :, :t - 1, :2] = offset
         duv[:, :, :t - 1, 2] = 1.0
         dist = near.clamp(min=0).sqrt()                                                      # (B,2,N)
         dz = anchors[:, None, :, 3] / at_click[..., 3:].clamp(min=1e-3) - 1.0                 # (B,2,N)
