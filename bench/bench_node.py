@@ -78,6 +78,8 @@ def params_yaml(path, s, args):
         lines.append(f'    weights: {json.dumps(args.weights)}')
     if args.threads:
         lines.append(f'    num_threads: {args.threads}')
+    if args.queue_depth:
+        lines.append(f'    queue_depth: {args.queue_depth}')
     with open(path, 'w') as f:
         f.write('\n'.join(lines) + '\n')
 
@@ -395,6 +397,8 @@ def main():
     ap.add_argument('--size', default='640x480', help='image size WxH')
     ap.add_argument('--weights', default='', help="node's weights (default: shipped)")
     ap.add_argument('--threads', type=int, default=0, help="node's num_threads (0: default)")
+    ap.add_argument('--queue-depth', type=int, default=0,
+                    help="node's queue_depth (0: its default)")
     ap.add_argument('--min-frame-period', type=float, default=0.05,
                     help='node parameter min_frame_period (s); the README\'s recommended '
                          '0.75 x the frame period (0 = wait for the next frame, as '

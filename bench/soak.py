@@ -38,13 +38,15 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 import _benchutil as bu  # noqa: E402
 from bench_node import Receiver, claim_domain, graph_env, node_command, stop_run  # noqa: E402
+from magp_ros.params import Params  # noqa: E402
 
 RIG = os.path.join(ROOT, 'test', 'test_node_rig.py')
 CAMERAS = ['cam0', 'cam1']
 SEED, KIND = 1, 'tabletop'
 RSS_GROWTH_LIMIT = 0.05
 # The node's queues are bounded by construction (magp_ros.pipeline.InputAssembler):
-QUEUE_BOUNDS = {'sync': 10, 'held': 1, 'worker': 1, 'cached': 30 * 2 * len(CAMERAS)}
+QUEUE_BOUNDS = {'sync': 10, 'held': 1, 'worker': Params().queue_depth,
+                'cached': 30 * 2 * len(CAMERAS)}
 
 
 def write_params(path, size):

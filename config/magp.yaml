@@ -15,6 +15,7 @@
     slop: 0.03                    # s
     min_frame_period: 0.0         # s; 0 = wait for the next frame to close a set
     max_rate: 0.0                 # Hz; 0 = as fast as the model runs
+    queue_depth: 2                # sets waiting for the model; 1 = only the newest
     resolution: 0                 # model input width (px); 0 = the model's default
     weights: ""                   # "" = shipped weights
     device: cpu

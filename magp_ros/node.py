@@ -5,9 +5,9 @@
 
 Thin around `magp_ros.pipeline`: parameters (`magp_ros.params`), one subscription per camera
 input (sensor-data QoS, relative topics so ``__ns`` and remapping work), an `InputAssembler` on
-the executor thread, and a worker thread running the `Pipeline` on the newest complete set
-(callbacks never wait for the model; a set that is replaced before the worker takes it counts
-as dropped). Diagnostics on /diagnostics at 1 Hz. Bad input is logged, throttled per topic and
+the executor thread, and a worker thread running the `Pipeline` on complete sets in order
+(callbacks never wait for the model; at most ``queue_depth`` sets wait, and one pushed out
+before the worker takes it counts as dropped). Diagnostics on /diagnostics at 1 Hz. Bad input is logged, throttled per topic and
 problem, and never stops the node.
 """
 
@@ -28,7 +28,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 import msg_adapters
 from magp_ros.params import NODE_NAME, declare_parameters
-from magp_ros.pipeline import InputAssembler, Pipeline, Problem, SkippedSet, \
+from magp_ros.pipeline import InputAssembler, Pipeline, Problem, SetQueue, SkippedSet, \
     make_reconstructor, output_topics
 
 __all__ = ['MagpNode', 'main']
@@ -82,7 +82,7 @@ class MagpNode(Node):
         # Totals since start. Every set the synchroniser completes ends up in exactly one of
         # published / dropped / skipped, or is in flight (waiting in the slot or running):
         # the diagnostics give all of them, so a soak can account for every set.
-        self.sets_dropped = 0          # replaced in the worker's slot before being processed
+        self.sets_dropped = 0          # pushed out of the worker's queue before being processed
         self.sets_skipped = 0          # refused by the pipeline (bad input) or failed
         self.sets_published = 0
         self._busy = False             # the worker is processing a set
@@ -113,7 +113,7 @@ class MagpNode(Node):
                                          qos_profile_sensor_data)
 
         self._cond = threading.Condition()
-        self._pending = None
+        self._pending = SetQueue(p.queue_depth)   # (set, queued, sync_s, arrival_s)
         self._stopping = False
         self._worker = threading.Thread(target=self._work, name='magp_worker', daemon=True)
         self._worker.start()
@@ -168,9 +168,8 @@ class MagpNode(Node):
         # latency, before this node can do anything
         arrival_s = (max(c for _, c in arrived) - input_set.stamp_ns) / 1e9 if arrived else 0.0
         with self._cond:
-            if self._pending is not None:
-                self.sets_dropped += 1
-            self._pending = (input_set, time.monotonic(), sync_s, arrival_s)
+            self.sets_dropped += self._pending.put((input_set, time.monotonic(), sync_s,
+                                                    arrival_s))
             self._cond.notify()
 
     # -- worker thread ------------------------------------------------------------------------
@@ -182,13 +181,16 @@ class MagpNode(Node):
             with self._cond:
                 while not self._stopping:
                     now = time.monotonic()
-                    if self._pending is not None and now >= next_start:
+                    if self._pending and now >= next_start:
                         break
-                    self._cond.wait(None if self._pending is None else next_start - now)
+                    self._cond.wait(next_start - now if self._pending else None)
                 if self._stopping:
                     return
-                input_set, queued, sync_s, arrival_s = self._pending
-                self._pending = None
+                # Under a rate cap the newest set goes next: the queue only rides out a
+                # slow model, it must not make a capped output lag behind its input.
+                item, dropped = self._pending.take(newest=period > 0)
+                self.sets_dropped += dropped
+                input_set, queued, sync_s, arrival_s = item
                 self._busy = True
             start = time.monotonic()
             next_start = start + period
@@ -279,8 +281,8 @@ class MagpNode(Node):
         with self._cond:
             published, dropped, skipped = (self.sets_published, self.sets_dropped,
                                            self.sets_skipped)
-            in_flight = int(self._pending is not None) + int(self._busy)
-            waiting = int(self._pending is not None)
+            in_flight = len(self._pending) + int(self._busy)
+            waiting = len(self._pending)
         queues = self.assembler.queue_sizes()
         kv = []
 

@@ -85,6 +85,11 @@ SPECS = (
               '>= 0'),
     ParamSpec('max_rate', 'double', 0.0,
               'Most output sets per second (Hz); 0 = as fast as the model runs.', '>= 0'),
+    ParamSpec('queue_depth', 'integer', 2,
+              'Complete sets that may wait for the model while it is busy; when full, the '
+              'oldest waiting set is dropped. 1 = only the newest waits (lowest latency); 2 '
+              'rides out one slow set without a drop when the model keeps up on average.',
+              '>= 1'),
     ParamSpec('resolution', 'integer', 0,
               'Model input width in pixels (height follows the images\' aspect ratio, both '
               'rounded to the patch size); 0 = the model\'s default.', '>= 0'),
@@ -150,6 +155,7 @@ class Params:
     slop: float = 0.03
     min_frame_period: float = 0.0
     max_rate: float = 0.0
+    queue_depth: int = 2
     resolution: int = 0
     weights: str = ''
     device: str = 'cpu'
@@ -201,6 +207,8 @@ class Params:
         for name in ('num_threads', 'resolution'):
             if kw[name] < 0:
                 raise ValueError(f'parameter {name}: must be >= 0, got {kw[name]}')
+        if kw['queue_depth'] < 1:
+            raise ValueError(f'parameter queue_depth: must be >= 1, got {kw["queue_depth"]}')
         if kw['cloud_stride'] < 1:
             raise ValueError(f'parameter cloud_stride: must be >= 1, got {kw["cloud_stride"]}')
         if kw['output_reliability'] not in RELIABILITIES:

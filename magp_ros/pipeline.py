@@ -24,6 +24,7 @@ cannot be used (bad image, model refuses the input) and otherwise treats a bad c
 depth or pose as missing, listing it in ``result.problems``.
 """
 
+from collections import deque
 from dataclasses import dataclass, field
 import os
 import re
@@ -46,6 +47,7 @@ __all__ = [
     'Pipeline',
     'PipelineResult',
     'Problem',
+    'SetQueue',
     'SkippedSet',
     'make_reconstructor',
     'output_topics',
@@ -159,6 +161,42 @@ OUTPUT_TYPES = ('sensor_msgs/msg/PointCloud2', 'sensor_msgs/msg/Image',
 
 
 # -- synchronisation --------------------------------------------------------------------------
+
+class SetQueue:
+    """Complete sets waiting for a busy model, oldest first, at most ``depth`` of them.
+
+    `put` pushes out the oldest waiting set when full; `take` hands over the oldest, or
+    with ``newest=True`` (a rate cap) the newest, pushing out the older ones. Both return
+    how many sets they pushed out, so the caller can count every set. Not thread-safe: the
+    node calls it under its own lock.
+    """
+
+    def __init__(self, depth):
+        if depth < 1:
+            raise ValueError(f'SetQueue depth must be >= 1, got {depth}')
+        self.depth = depth
+        self._items = deque()
+
+    def __len__(self):
+        return len(self._items)
+
+    def put(self, item):
+        """Queue ``item``; returns the number of sets pushed out (0 or 1)."""
+        dropped = 0
+        if len(self._items) >= self.depth:
+            self._items.popleft()
+            dropped = 1
+        self._items.append(item)
+        return dropped
+
+    def take(self, newest=False):
+        """(item, sets pushed out). Raises IndexError when empty."""
+        dropped = 0
+        while newest and len(self._items) > 1:
+            self._items.popleft()
+            dropped += 1
+        return self._items.popleft(), dropped
+
 
 class InputAssembler:
     """Feed ``add(camera, kind, stamp_ns, msg)``; get complete `InputSet` s back.

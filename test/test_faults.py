@@ -29,6 +29,7 @@ import psutil
 import pytest
 
 import msg_adapters as ma
+from magp_ros.params import Params
 from magp_ros.synth import sample_views
 from test_node_rig import NodeProcess, Rig, write_params
 
@@ -175,7 +176,8 @@ def check_accounting(values):
 def check_queues(values):
     for cam in CAMERAS:
         assert int(values[f'queue sync {cam}']) <= QUEUE_SIZE, values
-    assert int(values['queue worker']) <= 1 and int(values['queue held set']) <= 1, values
+    assert int(values['queue worker']) <= Params().queue_depth, values
+    assert int(values['queue held set']) <= 1, values
     assert int(values['queue cached inputs']) <= CACHE_SIZE * 2 * len(CAMERAS), values
 
 

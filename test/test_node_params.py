@@ -106,6 +106,7 @@ def test_readme_documents_every_parameter_with_its_default():
     ({'slop': -0.1}, 'parameter slop: must be a finite number >= 0'),
     ({'output_reliability': 'fast'}, 'parameter output_reliability: must be one of'),
     ({'cloud_stride': 0}, 'parameter cloud_stride: must be >= 1'),
+    ({'queue_depth': 0}, 'parameter queue_depth: must be >= 1'),
     ({'use_depth': 'yes'}, 'parameter use_depth: expected bool'),
     ({'extrinsics.wrist': [0.0] * 7}, "parameter extrinsics.wrist: 'wrist' is not in cameras"),
     ({'extrinsics.camera': [0, 0, 0, 0, 0, 0, 0]},

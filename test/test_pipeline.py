@@ -13,7 +13,7 @@ import pytest
 
 import msg_adapters as ma
 from magp_ros.params import Params
-from magp_ros.pipeline import InputAssembler, Pipeline, SkippedSet, output_topics
+from magp_ros.pipeline import InputAssembler, Pipeline, SetQueue, SkippedSet, output_topics
 from magp_ros.synth import sample_views
 
 W, H = 160, 120
@@ -164,6 +164,28 @@ def test_time_jump_back_resets_and_out_of_order_is_dropped(scene, params):
     assert [p.category for p in asm.problems] == ['stamp_back', 'time_jump']
     # the last set before the jump is not lost: the jump ends that stream, like a bag's end
     assert [s.stamp_ns for s in sets] == [T0 + 200 * MS, back, back + 100 * MS]
+
+
+def test_set_queue_keeps_order_bounds_and_counts_every_set():
+    # depth 2 (the node's default): one slow set on a model that keeps up loses nothing
+    q = SetQueue(2)
+    assert q.put('a') == 0 and q.put('b') == 0
+    assert q.take() == ('a', 0)
+    assert q.put('c') == 0
+    assert [q.take(), q.take()] == [('b', 0), ('c', 0)] and len(q) == 0
+    # a model that cannot keep up: the oldest waiting set goes, the queue stays bounded
+    dropped = sum(q.put(x) for x in 'defgh')
+    assert (dropped, len(q)) == (3, 2) and q.take() == ('g', 0)
+    # under a rate cap the newest goes next and the older ones count as dropped
+    q.put('i')
+    assert q.take(newest=True) == ('i', 1) and len(q) == 0
+    # depth 1: only the newest waits
+    q1 = SetQueue(1)
+    assert [q1.put(x) for x in 'xyz'] == [0, 1, 1] and q1.take() == ('z', 0)
+    with pytest.raises(IndexError):
+        q1.take()
+    with pytest.raises(ValueError, match='depth'):
+        SetQueue(0)
 
 
 def test_pose_topic_overrides_extrinsics_and_bad_frame_falls_back(scene):
