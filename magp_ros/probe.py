@@ -363,6 +363,13 @@ def compute_tokens(rec, s, seed):
     return a.astype(np.float32), b.astype(np.float32)
 
 
+def _save_npz(path, item):
+    """Written whole or not at all: an interrupted run never leaves a truncated cache entry."""
+    tmp = f'{path}.{os.getpid()}.tmp.npz'
+    np.savez(tmp, **item)
+    os.replace(tmp, path)
+
+
 def build_split(rec, seed0, n, cache_dir, width, height, min_frac, grid=None, log=print):
     """n usable scenes (kinds in turn) from seeds seed0, seed0+1, ...; cached per seed."""
     os.makedirs(cache_dir, exist_ok=True)
@@ -383,7 +390,7 @@ def build_split(rec, seed0, n, cache_dir, width, height, min_frac, grid=None, lo
                 computed += 1
                 if computed % 25 == 0:
                     log(f'  tokens for {len(items) + 1}/{n} scenes ({time.perf_counter() - t0:.0f} s)')
-            np.savez(path, **item)
+            _save_npz(path, item)
         tg = pick_targets(item, min_frac, grid) if 'tok_a' in item else None
         if tg is not None:
             items.append({k: v if k == 'pool' else np.asarray(v) for k, v in {**item, **tg}.items()
