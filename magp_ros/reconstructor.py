@@ -223,9 +223,9 @@ def depth_to_model(d, w, h):
 
 def rig_depth(images, K, T, D, cache=None):
     """{view: (sparse depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
-    that have K and a pose but no depth, when another view is posed: features triangulated
-    against the rig and depth carried in from posed depth views (`magp_ros.triangulate`;
-    `cache` as for its `metric_evidence`)."""
+    that have K and a pose but no depth, when another view is posed: depth carried in from
+    posed depth views, features triangulated against the other posed views
+    (`magp_ros.triangulate`; `cache` as for its `metric_evidence`)."""
     from magp_ros import triangulate as tri
 
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]

@@ -5,7 +5,8 @@ The network's plane sweep finds it on stereo pairs but not across the wide basel
 wrist rigs, where fronto-parallel windows foreshorten. Local features survive those viewpoint
 changes, and with the cameras given the search is one-dimensional: SIFT keypoints are matched
 only within a band around their epipolar line (mutual best, ratio test), then triangulated.
-Posed depth views add evidence too: their depth, carried into the view through the given poses.
+Against a posed view that has depth, its depth is carried into the view through the given
+poses instead: it already measures what both views see, and matching adds nothing but time.
 Across wide baselines most descriptor matches inside the band are wrong (repeated texture lies
 on the same epipolar line), so each triangulated match must also look the same in both images
 (`photo_consistent`): a patch around it, warped through the plane at its depth, correlates with
@@ -61,41 +62,46 @@ def fundamental(K0, K1, T0, T1):
 
 def epipolar_matches(f0, f1, F, band_px, chunk=1024):
     """Indices (i0, i1) of mutual-best descriptor matches that lie within band_px of each
-    other's epipolar line and pass the ratio test among the candidates in the band. Only the
-    in-band pairs (a few % of all) get a descriptor distance; rows go in chunks, so memory
-    stays bounded for thousands of keypoints."""
+    other's epipolar line and pass the ratio test among the candidates in the band. Rows go
+    in chunks, so memory stays bounded for thousands of keypoints: per chunk one BLAS product
+    gives every descriptor similarity (gathering the in-band pairs' descriptors instead cost
+    2 GB and 3.5 s at 4000 keypoints a view), out-of-band pairs are masked, and the rows' two
+    best and the columns' best so far are kept."""
     (p0, d0), (p1, d1) = f0, f1
-    none = np.zeros(0, int), np.zeros(0, int)
-    if len(p0) < 2 or len(p1) < 2:
-        return none
-    h0, h1 = np.c_[p0, np.ones(len(p0))], np.c_[p1, np.ones(len(p1))]
-    l0 = h1 @ F                                                             # lines in view 0
-    n0 = np.maximum(np.linalg.norm(l0[:, :2], axis=1), 1e-12)
-    rows, cols = [], []
-    for a in range(0, len(p0), chunk):
-        l1 = h0[a:a + chunk] @ F.T                                          # lines in view 1
-        e1 = np.abs(l1 @ h1.T) / np.maximum(np.linalg.norm(l1[:, :2], axis=1, keepdims=True), 1e-12)
-        e0 = np.abs(h0[a:a + chunk] @ l0.T) / n0[None]
-        r, c = np.nonzero((e1 < band_px) & (e0 < band_px))
-        rows.append(r + a)
-        cols.append(c)
-    r, c = np.concatenate(rows), np.concatenate(cols)
-    if len(r) == 0:
-        return none
-    d = np.sqrt(np.maximum(2 - 2 * np.einsum("ij,ij->i", d0[r], d1[c]), 0))  # unit RootSIFT
-    o = np.lexsort((d, r))                                                  # by row, then distance
-    r, c, d = r[o], c[o], d[o]
-    first = np.r_[True, r[1:] != r[:-1]]
-    best = np.flatnonzero(first)
-    has2 = np.r_[best[1:], len(r)] - best >= 2
-    second = np.where(has2, d[np.minimum(best + 1, len(r) - 1)], np.inf)
-    ok = d[best] < RATIO * second
-    # mutual: the match must also be its column's best
-    oc = np.lexsort((d, c))
-    col_first = oc[np.r_[True, c[oc][1:] != c[oc][:-1]]]
-    col_best_row = dict(zip(c[col_first].tolist(), r[col_first].tolist()))
-    i0, i1 = r[best][ok], c[best][ok]
-    mutual = np.array([col_best_row[j] == i for i, j in zip(i0.tolist(), i1.tolist())], bool)
+    n0, n1 = len(p0), len(p1)
+    if n0 < 2 or n1 < 2:
+        return np.zeros(0, int), np.zeros(0, int)
+    h0, h1 = np.c_[p0, np.ones(n0)], np.c_[p1, np.ones(n1)]
+
+    def unit_lines(l):       # |l . x| is then the distance of pixel x to the line
+        return (l / np.maximum(np.linalg.norm(l[:, :2], axis=1, keepdims=True), 1e-12)).astype(np.float32)
+
+    l0, l1 = unit_lines(h1 @ F), unit_lines(h0 @ F.T)                   # lines in view 0 / view 1
+    h0, h1 = h0.astype(np.float32), h1.astype(np.float32)
+    col_best = np.full(n1, -np.inf, np.float32)                         # best similarity per column
+    col_row = np.full(n1, -1)
+    cidx = np.arange(n1)
+    i0, i1 = [], []
+    for a in range(0, n0, chunk):
+        band = (np.abs(l1[a:a + chunk] @ h1.T) < band_px) & (np.abs(h0[a:a + chunk] @ l0.T) < band_px)
+        S = d0[a:a + chunk] @ d1.T                                      # unit RootSIFT: cosines
+        S[~band] = -np.inf
+        ridx = np.arange(len(S))
+        best = S.argmax(1)
+        s1 = S[ridx, best].copy()
+        S[ridx, best] = -np.inf
+        s2 = S.max(1)                                                   # the runner-up in the band
+        S[ridx, best] = s1
+        cb = S.argmax(0)
+        cv = S[cb, cidx]
+        better = cv > col_best
+        col_best[better], col_row[better] = cv[better], cb[better] + a
+        dist = lambda s: np.sqrt(np.maximum(2 - 2 * s, 0))              # noqa: E731
+        ok = np.isfinite(s1) & (dist(s1) < RATIO * np.where(np.isfinite(s2), dist(s2), np.inf))
+        i0.append(ridx[ok] + a)
+        i1.append(best[ok])
+    i0, i1 = np.concatenate(i0), np.concatenate(i1)
+    mutual = col_row[i1] == i0          # the match must also be its column's best
     return i0[mutual], i1[mutual]
 
 
@@ -234,9 +240,10 @@ def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, n=TRANSFER_POINTS, seed
 
 def metric_evidence(images, K, T, depth, views, cache=None):
     """For each view index in `views` (posed, with K, without depth): (pixels (M,2), metric depth
-    (M,)) triangulated against every other posed view, plus depth carried in from posed depth
-    views. K, T, depth: per-view lists with None where not given. `cache`: a dict kept between
-    calls on the same images, so their features and grey images are computed once."""
+    (M,)): from every other posed view, its depth carried in through the poses where it has
+    depth, else features triangulated against it. K, T, depth: per-view lists with None where
+    not given. `cache`: a dict kept between calls on the same images, so their features and
+    grey images are computed once."""
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
     cache = {} if cache is None else cache
     feats, greys = cache.setdefault('feats', {}), cache.setdefault('greys', {})
@@ -247,6 +254,14 @@ def metric_evidence(images, K, T, depth, views, cache=None):
             if j == i:
                 continue
             if np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) <= 0:
+                continue
+            if depth[j] is not None:
+                # a posed depth view already measures everything the two views both see
+                # (matching features against it too: same accuracy, 4.6x the time; 40
+                # validation scenes, AbsRel 0.2058 -> 0.2068, delta<1.25 0.7435 -> 0.7433)
+                uv, z = transfer_depth(depth[j], K[j], T[j], K[i], T[i], images[i].shape[:2])
+                uv_all.append(uv)
+                z_all.append(z)
                 continue
             for k in (i, j):
                 if k not in feats:
@@ -268,10 +283,6 @@ def metric_evidence(images, K, T, depth, views, cache=None):
                                       T[i], T[j]) >= MIN_ZNCC
                 uv_all.append(p0[ok])
                 z_all.append(z0[ok])
-            if depth[j] is not None:
-                uv, z = transfer_depth(depth[j], K[j], T[j], K[i], T[i], images[i].shape[:2])
-                uv_all.append(uv)
-                z_all.append(z)
         if uv_all:
             out[i] = (np.concatenate(uv_all), np.concatenate(z_all))
         else:

@@ -55,6 +55,40 @@ def test_epipolar_matches_land_on_the_surface(i):
     assert abs(np.median(r) - 1) < 0.02
 
 
+def _matches_by_definition(f0, f1, F, band):
+    """epipolar_matches' contract, pair by pair: in-band candidates (both epipolar distances
+    < band), ratio test against the row's runner-up, and the row must be its column's best."""
+    (p0, d0), (p1, d1) = f0, f1
+    h0, h1 = np.c_[p0, np.ones(len(p0))], np.c_[p1, np.ones(len(p1))]
+    l1, l0 = h0 @ F.T, h1 @ F
+    e1 = np.abs(l1 @ h1.T) / np.linalg.norm(l1[:, :2], axis=1)[:, None]
+    e0 = np.abs(h0 @ l0.T) / np.linalg.norm(l0[:, :2], axis=1)[None]
+    dist = np.sqrt(np.maximum(2 - 2 * d0.astype(np.float64) @ d1.T.astype(np.float64), 0))
+    dist[(e1 >= band) | (e0 >= band)] = np.inf
+    out = set()
+    for i in range(len(p0)):
+        order = np.argsort(dist[i])
+        j = order[0]
+        if not np.isfinite(dist[i, j]) or not dist[i, j] < tri.RATIO * dist[i, order[1]]:
+            continue
+        if np.argmin(dist[:, j]) == i:
+            out.add((i, int(j)))
+    return out
+
+
+@pytest.mark.parametrize("chunk", [1024, 7])    # one chunk / column bests carried across chunks
+def test_epipolar_matches_follow_their_definition(chunk):
+    s = _scene(9)
+    K, T = s["K"], s["cam_to_world"]
+    f0, f1 = tri.features(s["rgb"][0]), tri.features(s["rgb"][1])
+    f0, f1 = (f0[0][:300], f0[1][:300]), (f1[0][:250], f1[1][:250])
+    F = tri.fundamental(K[0], K[1], T[0], T[1])
+    i0, i1 = tri.epipolar_matches(f0, f1, F, 4.0, chunk=chunk)
+    want = _matches_by_definition(f0, f1, F, 4.0)
+    assert len(want) >= 20
+    assert set(zip(i0.tolist(), i1.tolist())) == want
+
+
 @pytest.mark.parametrize("i", [9, 16])          # head+wrist, ring: wide baselines
 def test_photo_consistency_tells_right_depth_from_wrong(i):
     """A match at its true depth correlates with the other view through some plane; the same
