@@ -211,6 +211,10 @@ class Receiver:
         self.rclpy.try_shutdown()
 
 
+TRACE_KEYS = ('sets published', 'sets dropped (model busy)', 'sets skipped (bad input)',
+              'latency p50 (ms)', 'stage model p50 (ms)', 'queue worker')
+
+
 def _num(v):
     try:
         x = float(v)
@@ -373,6 +377,11 @@ def bench(args):
             'rss_mb': rss,
             'cpu_percent': cpu,
             'node_exit_code': node_rc,
+            # the node's own account, second by second from the cameras' start: where in
+            # the run sets were dropped or skipped
+            'diagnostics_trace': [
+                {'t_s': round((t - t_start) / 1e9, 2),
+                 **{k: _num(d.get(k)) for k in TRACE_KEYS}} for t, d in diag],
         },
     }
 
