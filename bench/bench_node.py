@@ -104,7 +104,8 @@ def cameras_main(args):
         msgs[cam] = [
             ma.intrinsics_to_camera_info(s['K'][i], w, h, header=hd),
             ma.numpy_to_image(s['rgb'][i], 'rgb8', hd),
-            ma.numpy_to_image(np.round(s['depth'][i] * 1000).astype(np.uint16), '16UC1', hd),
+            ma.numpy_to_image(np.round(s['depth'][i] * 1000).astype(np.uint16), '16UC1', hd)
+            if cam in args.depth_cameras else None,       # an RGB camera: no depth topic at all
         ]
         pubs[cam] = [node.create_publisher(CameraInfo, f'{cam}/camera_info',
                                            qos_profile_sensor_data),
@@ -123,6 +124,8 @@ def cameras_main(args):
                 time.sleep(0.003)
             stamp = ma.ns_to_stamp(base + i * 3 * MS)
             for msg, pub in zip(msgs[cam], pubs[cam]):
+                if msg is None:
+                    continue
                 msg.header.stamp = stamp
                 pub.publish(msg)
         sent += 1
@@ -275,7 +278,8 @@ def bench(args):
         total = args.warmup + args.seconds
         cams = subprocess.Popen([sys.executable, HERE, '--cameras-process', '--seconds',
                                  str(total), '--rate', str(args.rate), '--size',
-                                 f'{w}x{h}'], env=env, stdout=subprocess.PIPE, text=True)
+                                 f'{w}x{h}', '--depth-cameras', ','.join(args.depth_cameras)],
+                                env=env, stdout=subprocess.PIPE, text=True)
         if cams.stdout.readline().strip() != 'READY':
             raise RuntimeError('camera process failed to start')
         proc = psutil.Process(node.pid)
@@ -329,7 +333,9 @@ def bench(args):
     load_label = bu.load_label(load_before if load_before['other_cores_busy'] >= load_after[
         'other_cores_busy'] else load_after)
     F = bu.figure
-    cfg = f'{len(CAMERAS)} cameras {w}x{h} RGB-D in at {args.rate:g} Hz'
+    kinds = ['RGB-D' if c in args.depth_cameras else 'RGB' for c in CAMERAS]
+    cfg = (f'{len(CAMERAS)} cameras {w}x{h} RGB-D' if all(k == 'RGB-D' for k in kinds) else
+           f'cameras {w}x{h} {" + ".join(kinds)}') + f' in at {args.rate:g} Hz'
     figures = [
         F(f'target: sustained output rate ({cfg})', round(rate, 2), 'Hz', '>= 10', rate >= 10),
         F('target: p50 latency stamp -> publish (magp/poses received)',
@@ -364,7 +370,8 @@ def bench(args):
         'load': {'before': load_before, 'after': load_after},
         'machine': bu.machine_info(),
         'details': {
-            'config': {'cameras': CAMERAS, 'size': [w, h], 'rate_hz': args.rate,
+            'config': {'cameras': CAMERAS, 'depth_cameras': args.depth_cameras,
+                       'size': [w, h], 'rate_hz': args.rate,
                        'seconds': args.seconds, 'warmup_s': args.warmup,
                        'min_frame_period': args.min_frame_period, 'shm_profile': args.shm,
                        'weights': args.weights or 'shipped', 'threads': args.threads or 'default'},
@@ -415,11 +422,19 @@ def main():
     ap.add_argument('--shm', action=argparse.BooleanOptionalAction, default=True,
                     help='all three processes use config/fastdds_shm.xml, the profile the '
                          'README recommends for images (--no-shm: Fast DDS defaults)')
+    ap.add_argument('--depth-cameras', default=','.join(CAMERAS),
+                    help=f'cameras that publish depth, comma-separated (default: all of '
+                         f'{",".join(CAMERAS)}; e.g. {CAMERAS[0]} for an RGB-D head and an RGB '
+                         f'wrist, "" for RGB only); the rest publish image and camera info only')
     ap.add_argument('--quick', action='store_true', help='short run (smoke test)')
     ap.add_argument('--json', help='write the results here')
     ap.add_argument('--cameras-process', action='store_true', help=argparse.SUPPRESS)
     args = ap.parse_args()
     args.size = tuple(int(v) for v in args.size.lower().split('x'))
+    args.depth_cameras = [c for c in args.depth_cameras.split(',') if c]
+    unknown = sorted(set(args.depth_cameras) - set(CAMERAS))
+    if unknown:
+        ap.error(f'--depth-cameras: {unknown} not in {CAMERAS}')
     if args.cameras_process:
         return cameras_main(args)
     if args.quick:

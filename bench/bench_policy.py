@@ -63,9 +63,12 @@ def main():
     load = bu.other_load()
     rows, figures, details = [], [], {}
     torch.manual_seed(0)
-    for dp in (256, 512, 1024):
+    # the default inner width (dim_head = dp / heads) grows the projections with dp; a wide
+    # policy can keep them narrow with dim_head (inner width heads x dim_head)
+    for dp, dim_head in ((256, None), (512, None), (1024, None), (1024, 32)):
+        tag = f'dp={dp}' + (f', dim_head={dim_head}' if dim_head else '')
         layer = torch.nn.TransformerEncoderLayer(dp, 8, 4 * dp, dropout=0.0, batch_first=True, norm_first=True).eval()
-        ground = MetricGrounding(dp, C, heads=8).eval()
+        ground = MetricGrounding(dp, C, heads=8, dim_head=dim_head).eval()
         with torch.no_grad():
             ground.to_out.weight.normal_(0, 0.02)     # a trained layer, not the zero init
         h_vl, h_geo = torch.randn(1, L, dp), torch.randn(1, V, T, C)
@@ -78,17 +81,17 @@ def main():
             cached = time_it(lambda: ground(h_vl, mem), repeat)
             project = time_it(lambda: ground.memory(h_geo, mask), repeat)
         added = grounded['median'] - bare['median']
-        details[f'dp{dp}'] = dict(bare=bare, grounded=grounded, grounding_alone=alone, grounding_cached=cached,
+        details[tag] = dict(bare=bare, grounded=grounded, grounding_alone=alone, grounding_cached=cached,
                                   memory=project)
-        rows.append((dp, bare, grounded, alone, cached, added))
+        rows.append((tag, bare, grounded, alone, cached, added))
         note = (f'bare layer {bare["median"]:.2f} ms, grounded {grounded["median"]:.2f} ms (p95 {grounded["p95"]:.2f}); '
                 f'{args.threads} thread(s)')
-        figures.append(bu.figure(f'MetricGrounding added (wall), L={L}, {V}x{T}x{C} tokens, dp={dp}', round(added, 3),
+        figures.append(bu.figure(f'MetricGrounding added (wall), L={L}, {V}x{T}x{C} tokens, {tag}', round(added, 3),
                                  'ms', f'<= {TARGET_MS} ms', added <= TARGET_MS, note))
-        figures.append(bu.figure(f'MetricGrounding alone (thread CPU), dp={dp}', round(alone['cpu_median'], 3), 'ms',
+        figures.append(bu.figure(f'MetricGrounding alone (thread CPU), {tag}', round(alone['cpu_median'], 3), 'ms',
                                  f'<= {TARGET_MS} ms', alone['cpu_median'] <= TARGET_MS,
                                  f'wall {alone["median"]:.2f} ms, p95 {alone["p95"]:.2f} ms'))
-        figures.append(bu.figure(f'MetricGrounding, tokens projected once (thread CPU), dp={dp}',
+        figures.append(bu.figure(f'MetricGrounding, tokens projected once (thread CPU), {tag}',
                                  round(cached['cpu_median'], 3), 'ms', None, None,
                                  f'memory() {project["cpu_median"]:.2f} ms once per token message'))
 
@@ -103,12 +106,12 @@ def main():
     label = bu.load_label(load)
     print(f'MetricGrounding on CPU, {args.threads} thread(s), L={L} policy tokens, {V} views x {T} tokens x {C} ch '
           f'[{label}]')
-    print(f'{"dp":>5} {"bare layer":>22} {"+ grounding":>22} {"added":>7} | {"grounding alone":>22} {"cached K/V":>11}'
+    print(f'{"dp":>20} {"bare layer":>22} {"+ grounding":>22} {"added":>7} | {"grounding alone":>22} {"cached K/V":>11}'
           f' {"memory()":>9}   (ms; median wall (p95), [thread CPU])')
-    for dp, bare, grounded, alone, cached, added in rows:
-        mem_cpu = details[f'dp{dp}']['memory']['cpu_median']
+    for tag, bare, grounded, alone, cached, added in rows:
+        mem_cpu = details[tag]['memory']['cpu_median']
         cell = lambda r: f'{r["median"]:6.2f} ({r["p95"]:6.2f}) [{r["cpu_median"]:5.2f}]'  # noqa: E731
-        print(f'{dp:>5} {cell(bare):>22} {cell(grounded):>22} {added:7.2f} | {cell(alone):>22} '
+        print(f'{tag:>20} {cell(bare):>22} {cell(grounded):>22} {added:7.2f} | {cell(alone):>22} '
               f'[{cached["cpu_median"]:5.2f}]    [{mem_cpu:5.2f}]')
     print(f'target: MetricGrounding adds <= {TARGET_MS} ms')
     print(f'tokens message -> torch: {conv["median"]:.3f} ms (p95 {conv["p95"]:.3f})')
