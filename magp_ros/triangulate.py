@@ -128,10 +128,12 @@ def triangulate(p0, p1, K0, K1, T0, T1):
 def _bilinear(img, x, y):
     """img (H,W) float32 sampled at float arrays x, y of one shape; NaN outside."""
     shape, n, width = x.shape, x.size, 4096          # remap maps must stay under 32767 rows
-    pad = (-n) % width
-    mx = np.r_[x.ravel(), np.full(pad, -10.0)].astype(np.float32).reshape(-1, width)
-    my = np.r_[y.ravel(), np.full(pad, -10.0)].astype(np.float32).reshape(-1, width)
-    out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    rows = -(-n // width)
+    mx, my = np.empty(rows * width, np.float32), np.empty(rows * width, np.float32)
+    mx[:n], my[:n] = x.ravel(), y.ravel()
+    mx[n:] = my[n:] = -10.0                         # padding samples fall outside
+    out = cv2.remap(img, mx.reshape(rows, width), my.reshape(rows, width), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
     return out.ravel()[:n].reshape(shape)
 
 
@@ -173,24 +175,33 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     g = np.arange(-r, r + 1, dtype=np.float64)
     off = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
     px = uv[:, None, :] + off[None]                                         # (M,P,2)
-    ph = np.concatenate([px, np.ones(px.shape[:2] + (1,))], -1)             # homogeneous
+    ray = np.concatenate([px, np.ones(px.shape[:2] + (1,))], -1) @ Ki_inv.T  # (M,P,3), z = 1
     pi = _bilinear(grey_i, px[..., 0], px[..., 1])                          # (M,P)
     a = pi - pi.mean(1, keepdims=True)
     na = np.sqrt((a * a).sum(1))
     normals = _plane_normals(X, T_i[:3, :3])                                # (M,N,3)
+    # Through the plane n.Y = d, the pixel of ray y maps to K_j (R y + t (n.y) / d): the part
+    # K_j R y is the same for every orientation, so only the scalar (n.y) / d varies with it.
+    base = (ray @ (K_j @ R).T).astype(np.float32)                           # (M,P,3)
+    kt = (K_j @ t).astype(np.float32)                                       # (3,)
+    ray32 = ray.astype(np.float32)
     todo = np.arange(m)
     for n in (normals[:, :1], normals[:, 1:]):
         if len(todo) == 0:
             break
         n, Xs = n[todo], X[todo]
-        d = np.einsum("mnk,mk->mn", n, Xs)                                  # plane n.Y = d
-        # homography of the plane from view i to view j: K_j (R + t n^T / d) K_i^-1
-        H = K_j @ (R[None, None] + t[None, None, :, None] * (n / d[..., None])[:, :, None, :]) @ Ki_inv
-        q = np.einsum("mnab,mpb->mnpa", H.astype(np.float32), ph[todo].astype(np.float32))
-        front = np.einsum("mnk,mpk->mnp", n, ph[todo] @ Ki_inv.T) * d[:, :, None] > 0
+        d = np.einsum("mnk,mk->mn", n, Xs)                                  # (M,N)
+        nd = (n / d[..., None]).astype(np.float32)                          # n / d
+        y = ray32[todo]
         with np.errstate(divide="ignore", invalid="ignore"):
-            qx, qy = q[..., 0] / q[..., 2], q[..., 1] / q[..., 2]
-        bad = ~(front & (q[..., 2] > 0) & np.isfinite(qx) & np.isfinite(qy))
+            s = (nd[:, :, None, 0] * y[:, None, :, 0] + nd[:, :, None, 1] * y[:, None, :, 1]
+                 + nd[:, :, None, 2] * y[:, None, :, 2])                    # (M,N,P) (n.y)/d
+            bq = base[todo][:, None]
+            qz = bq[..., 2] + kt[2] * s
+            qx = (bq[..., 0] + kt[0] * s) / qz
+            qy = (bq[..., 1] + kt[1] * s) / qz
+        # the plane in front of camera i along the ray ((n.y) d > 0), and of camera j
+        bad = ~((s > 0) & (qz > 0) & np.isfinite(qx) & np.isfinite(qy))
         pj = _bilinear(grey_j, np.where(bad, -10.0, qx), np.where(bad, -10.0, qy))
         b = pj - pj.mean(2, keepdims=True)
         with np.errstate(invalid="ignore"):
