@@ -7,8 +7,8 @@ Thin around `magp_ros.pipeline`: parameters (`magp_ros.params`), one subscriptio
 input (sensor-data QoS, relative topics so ``__ns`` and remapping work), an `InputAssembler` on
 the executor thread, and a worker thread running the `Pipeline` on complete sets in order
 (callbacks never wait for the model; at most ``queue_depth`` sets wait, and one pushed out
-before the worker takes it counts as dropped). Diagnostics on /diagnostics at 1 Hz. Bad input is logged, throttled per topic and
-problem, and never stops the node.
+before the worker takes it counts as dropped). Diagnostics on /diagnostics at 1 Hz. Bad input
+is logged, throttled per topic and problem, and never stops the node.
 """
 
 from collections import deque

@@ -203,8 +203,9 @@ class InputAssembler:
 
     Images of all cameras are matched by `ApproximateTimeSynchronizer` (``slop``,
     ``min_frame_period``). A complete set is held back while a live auxiliary stream of one
-    of its cameras (camera info, depth, pose that arrived within the last second) has not yet
-    reached the image stamp, so that its matching message can still come; it is released when
+    of its cameras (camera info, depth, pose that arrived within the last second; in the first
+    second of images, also one not heard from yet) has not yet reached the image stamp, so
+    that its matching message can still come; it is released when
     they arrive, when the next set completes, or on `flush`. Stamps jumping back by more than
     a second (bag loop, simulation reset) reset the synchroniser and forget the auxiliary
     messages of the old timeline (see `reset`).
@@ -226,6 +227,7 @@ class InputAssembler:
         self._caches = {(cam, kind): NearestCache(cache_size)
                         for cam in self.cameras for kind in AUX_KINDS}
         self._held = None
+        self._start_ns = None          # the first image's stamp (of this timeline)
         self.sets = 0
         self.resets = 0
         self.rejected = 0
@@ -238,6 +240,8 @@ class InputAssembler:
         if kind != 'image':
             self._caches[camera, kind].add(stamp_ns, msg)
             return self._release(force=False)
+        if self._start_ns is None:
+            self._start_ns = stamp_ns
         try:
             sets = self.sync.add(camera, stamp_ns, msg)
         except TimeJumpError as exc:
@@ -282,6 +286,7 @@ class InputAssembler:
             else:
                 cache.drop_after(stamp_ns + AUX_LIVE_NS // 2)
         self._held = None
+        self._start_ns = stamp_ns
 
     @property
     def held(self):
@@ -317,6 +322,11 @@ class InputAssembler:
                     continue
                 latest = self._caches[cam, kind].latest()
                 if latest is None:
+                    # Never heard from: an RGB camera, or a driver whose depth starts a little
+                    # after its colour. Waited for only in the first second, so the first
+                    # sets are not taken without their depth.
+                    if stamp - self._start_ns < AUX_LIVE_NS:
+                        return True
                     continue
                 last = latest[0]
                 # Live (recent) and not yet at the image stamp: its match may still come.

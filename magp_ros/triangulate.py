@@ -74,7 +74,8 @@ def epipolar_matches(f0, f1, F, band_px, chunk=1024):
     h0, h1 = np.c_[p0, np.ones(n0)], np.c_[p1, np.ones(n1)]
 
     def unit_lines(l):       # |l . x| is then the distance of pixel x to the line
-        return (l / np.maximum(np.linalg.norm(l[:, :2], axis=1, keepdims=True), 1e-12)).astype(np.float32)
+        norm = np.maximum(np.linalg.norm(l[:, :2], axis=1, keepdims=True), 1e-12)
+        return (l / norm).astype(np.float32)
 
     l0, l1 = unit_lines(h1 @ F), unit_lines(h0 @ F.T)                   # lines in view 0 / view 1
     h0, h1 = h0.astype(np.float32), h1.astype(np.float32)
@@ -83,7 +84,8 @@ def epipolar_matches(f0, f1, F, band_px, chunk=1024):
     cidx = np.arange(n1)
     i0, i1 = [], []
     for a in range(0, n0, chunk):
-        band = (np.abs(l1[a:a + chunk] @ h1.T) < band_px) & (np.abs(h0[a:a + chunk] @ l0.T) < band_px)
+        band = np.abs(l1[a:a + chunk] @ h1.T) < band_px
+        band &= np.abs(h0[a:a + chunk] @ l0.T) < band_px
         S = d0[a:a + chunk] @ d1.T                                      # unit RootSIFT: cosines
         S[~band] = -np.inf
         ridx = np.arange(len(S))

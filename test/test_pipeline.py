@@ -115,11 +115,34 @@ def test_sets_in_time_order_with_nearest_inputs(scene, params):
 
 def test_camera_without_depth_is_not_waited_for(scene, params):
     asm = InputAssembler(params)
-    sets = feed(asm, frames(scene, 4, depth=('left',), info_for=('left',)))
-    assert len(sets) == 3
+    # 0.5 s apart: past the first second, nothing waits for right's depth and camera info
+    sets = feed(asm, frames(scene, 5, depth=('left',), info_for=('left',), period=500 * MS))
+    assert [s.stamp_ns for s in sets] == [T0 + k * 500 * MS for k in range(4)]
     for s in sets:
         assert s.cameras[0].depth is not None and s.cameras[0].camera_info is not None
         assert s.cameras[1].depth is None and s.cameras[1].camera_info is None
+    # in the first second a set waits for the next one to complete (right's streams might
+    # still start); the set at 1.0 s is out the moment it is complete, with the one before
+    asm = InputAssembler(params)
+    msgs = frames(scene, 4, depth=('left',), info_for=('left',), period=500 * MS)
+    got = []
+    for k, m in enumerate(msgs):
+        got += [(s.stamp_ns, k) for s in asm.add(*m)]
+    assert [st for st, _ in got] == [T0, T0 + 500 * MS, T0 + 1000 * MS]
+    assert got[0][1] < got[1][1] == got[2][1]
+
+
+def test_first_sets_wait_for_a_depth_stream_that_starts_late(scene, params):
+    # A driver whose depth starts after its colour: at start nothing says right has depth,
+    # yet its first depth image arrives after the first set is complete.
+    asm = InputAssembler(params)
+    msgs = [m for m in frames(scene, 3) if not (m[0] == 'right' and m[1] == 'depth')]
+    assert len(msgs) == 15        # per frame: left image, info, depth; right image, info
+    assert feed(asm, msgs[:10]) == [] and asm.held   # frame 1 proved frame 0's set complete
+    late = T0 + 2 * MS
+    sets = feed(asm, [('right', 'depth', late, depth_mm(scene, 1, late))])
+    assert [s.stamp_ns for s in sets] == [T0]
+    assert sets[0].cameras[1].depth is not None and sets[0].cameras[0].depth is not None
 
 
 def test_set_waits_for_late_depth_then_next_set_releases_it(scene, params):
