@@ -205,10 +205,10 @@ class InputAssembler:
     ``min_frame_period``). A complete set is held back while a live auxiliary stream of one
     of its cameras (camera info, depth, pose that arrived within the last second; in the first
     second of images, also one not heard from yet) has not yet reached the image stamp, so
-    that its matching message can still come; it is released when
-    they arrive, when the next set completes, or on `flush`. Stamps jumping back by more than
-    a second (bag loop, simulation reset) reset the synchroniser and forget the auxiliary
-    messages of the old timeline (see `reset`).
+    that its matching message can still come; it is released when they arrive, when the next
+    set completes, or on `flush`. Stamps jumping back by more than a second (bag loop,
+    simulation reset) reset the synchroniser and forget the auxiliary messages of the old
+    timeline (see `reset`).
 
     ``report``: called with each `Problem` (default: appended to ``self.problems``).
     Counters: ``sets`` (emitted), ``resets``, ``rejected`` (messages not used: out of order,

@@ -82,6 +82,7 @@ def epipolar_matches(f0, f1, F, band_px, chunk=1024):
     col_best = np.full(n1, -np.inf, np.float32)                         # best similarity per column
     col_row = np.full(n1, -1)
     cidx = np.arange(n1)
+    dist = lambda s: np.sqrt(np.maximum(2 - 2 * s, 0))                  # noqa: E731
     i0, i1 = [], []
     for a in range(0, n0, chunk):
         band = np.abs(l1[a:a + chunk] @ h1.T) < band_px
@@ -98,7 +99,6 @@ def epipolar_matches(f0, f1, F, band_px, chunk=1024):
         cv = S[cb, cidx]
         better = cv > col_best
         col_best[better], col_row[better] = cv[better], cb[better] + a
-        dist = lambda s: np.sqrt(np.maximum(2 - 2 * s, 0))              # noqa: E731
         ok = np.isfinite(s1) & (dist(s1) < RATIO * np.where(np.isfinite(s2), dist(s2), np.inf))
         i0.append(ridx[ok] + a)
         i1.append(best[ok])
