@@ -111,7 +111,8 @@ def cameras_main(args):
                                            qos_profile_sensor_data),
                      node.create_publisher(Image, f'{cam}/image_raw', qos_profile_sensor_data),
                      node.create_publisher(Image, f'{cam}/depth/image_raw',
-                                           qos_profile_sensor_data)]
+                                           qos_profile_sensor_data)
+                     if cam in args.depth_cameras else None]
     print('READY', flush=True)
     period = 1.0 / args.rate
     sent = 0

@@ -82,7 +82,7 @@ def main():
             project = time_it(lambda: ground.memory(h_geo, mask), repeat)
         added = grounded['median'] - bare['median']
         details[tag] = dict(bare=bare, grounded=grounded, grounding_alone=alone, grounding_cached=cached,
-                                  memory=project)
+                            memory=project)
         rows.append((tag, bare, grounded, alone, cached, added))
         note = (f'bare layer {bare["median"]:.2f} ms, grounded {grounded["median"]:.2f} ms (p95 {grounded["p95"]:.2f}); '
                 f'{args.threads} thread(s)')
