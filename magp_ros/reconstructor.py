@@ -223,9 +223,10 @@ def depth_to_model(d, w, h):
 
 def rig_depth(images, K, T, D, cache=None):
     """{view: (sparse depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
-    that have K and a pose but no depth, when another view is posed: depth carried in from
-    posed depth views, features triangulated against the other posed views
-    (`magp_ros.triangulate`; `cache` as for its `metric_evidence`)."""
+    that have K and a pose but no depth, when another view is posed: every pixel of the posed
+    depth views carried in (nearest first), and features triangulated against the other posed
+    views where none landed (`magp_ros.triangulate`; `cache` as for its `metric_evidence`).
+    The sample count is the number of pixels with depth."""
     from magp_ros import triangulate as tri
 
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
@@ -236,12 +237,17 @@ def rig_depth(images, K, T, D, cache=None):
     for i, (uv, z) in tri.metric_evidence(images, K, T, D, need, cache).items():
         keep = tri.neighbour_consistent(uv, z)
         uv, z = uv[keep], z[keep]
-        if len(z) < tri.MIN_POINTS:
-            continue
         h, w = images[i].shape[:2]
-        d = np.full((h, w), np.nan, np.float32)
-        d[np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)] = z
-        out[i] = (d, len(z))
+        d = tri.carried_depth(K, T, D, i, (h, w))
+        d = np.full((h, w), np.nan, np.float32) if d is None else d
+        # triangulated samples where no depth view's measurement landed
+        r, c = np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
+        free = np.isnan(d[r, c])
+        d[r[free], c[free]] = z[free]
+        n = int(np.isfinite(d).sum())
+        if n < tri.MIN_POINTS:
+            continue
+        out[i] = (d, n)
     return out
 
 

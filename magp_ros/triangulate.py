@@ -6,7 +6,8 @@ wrist rigs, where fronto-parallel windows foreshorten. Local features survive th
 changes, and with the cameras given the search is one-dimensional: SIFT keypoints are matched
 only within a band around their epipolar line (mutual best, ratio test), then triangulated.
 Against a posed view that has depth, its depth is carried into the view through the given
-poses instead: it already measures what both views see, and matching adds nothing but time.
+poses instead, every pixel, nearest first (`carried_depth`): it already measures what both
+views see.
 Across wide baselines most descriptor matches inside the band are wrong (repeated texture lies
 on the same epipolar line), so each triangulated match must also look the same in both images
 (`photo_consistent`): a patch around it, warped through the plane at its depth, correlates with
@@ -27,7 +28,6 @@ MAX_SIDE = 400          # features are found on the image downscaled to this lon
 BAND_PX = 2.0           # epipolar band half-width, pixels at MAX_SIDE
 RATIO = 0.8             # Lowe's ratio test among the candidates inside the band
 MIN_PARALLAX_DEG = 0.5  # smaller ray angles give depths too uncertain to use
-TRANSFER_POINTS = 4000  # depth pixels carried from a depth view into a view without depth
 MIN_POINTS = 5          # fewer samples than this are no evidence of the view's scale (verified matches)
 PATCH_R = 7             # photometric check: (2r+1)^2 patch at MAX_SIDE
 MIN_ZNCC = 0.8          # (held-out scenes 0-39, wide-baseline rigs: wrong matches kept 1068 -> 135,
@@ -230,31 +230,56 @@ def _scaled_K(K, f):
     return S @ K
 
 
-def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, n=TRANSFER_POINTS, seed=0):
-    """View j's measured depth carried into view i -> (pixels (M,2), depth in view i (M,)).
-    A subsample of j's valid pixels, kept where they land in view i in front of it."""
+def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, min_neighbours=4):
+    """View j's measured depth carried into view i -> (H,W) float32 depth in view i, NaN where
+    nothing lands. Every valid pixel of j is projected; where several land on one pixel the
+    nearest wins (a z-buffer: what view j sees behind a foreground object in view i is hidden
+    there). Splat gaps, where view i is closer and j's pixels spread apart, are closed with
+    the nearest neighbour where at least `min_neighbours` of the 8 around are filled."""
+    h, w = shape_i
     v, u = np.nonzero(np.isfinite(depth_j) & (depth_j > 0))
     if len(u) == 0:
-        return np.zeros((0, 2)), np.zeros(0)
-    if len(u) > n:
-        pick = np.random.default_rng(seed).choice(len(u), n, replace=False)
-        u, v = u[pick], v[pick]
-    z = depth_j[v, u].astype(np.float64)
-    X = (np.c_[u, v, np.ones(len(u))] @ np.linalg.inv(K_j).T) * z[:, None]
+        return np.full((h, w), np.nan, np.float32)
+    # pixel (u, v) at depth z in view j lands at q = z P [u, v, 1] + p in view i (homogeneous;
+    # its third coordinate is the depth in view i)
     T = np.linalg.inv(T_i) @ T_j
-    Xi = X @ T[:3, :3].T + T[:3, 3]
-    zi = Xi[:, 2]
+    P = (K_i @ T[:3, :3] @ np.linalg.inv(K_j)).astype(np.float32)
+    p = (K_i @ T[:3, 3]).astype(np.float32)
+    z = depth_j[v, u].astype(np.float32)
+    q = (np.stack([u, v, np.ones_like(u)], 1).astype(np.float32) @ P.T) * z[:, None] + p
+    zi = q[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (Xi @ K_i.T)[:, :2] / zi[:, None]
-    h, w = shape_i
-    ok = (zi > 0) & np.isfinite(uv).all(1) & (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < h - 0.5)
-    return uv[ok], zi[ok]
+        ui, vi = np.round(q[:, 0] / zi), np.round(q[:, 1] / zi)
+    ok = (zi > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)        # NaN fails every test
+    flat = vi[ok].astype(np.int64) * w + ui[ok].astype(np.int64)
+    out = np.full(h * w, np.inf, np.float32)
+    np.minimum.at(out, flat, zi[ok])            # a z-buffer: the nearest lands
+    out = out.reshape(h, w)
+    out[np.isinf(out)] = np.nan
+    if min_neighbours:
+        filled = np.isfinite(out)
+        nearest = cv2.erode(np.where(filled, out, np.inf).astype(np.float32), np.ones((3, 3), np.uint8))
+        count = cv2.boxFilter(filled.astype(np.float32), -1, (3, 3), normalize=False)
+        gap = ~filled & (count >= min_neighbours) & np.isfinite(nearest)
+        out[gap] = nearest[gap]
+    return out
+
+
+def carried_depth(K, T, depth, i, shape_i):
+    """View i's depth from every other posed view that has depth (`transfer_depth`, the
+    nearest where several land), or None when there is none. K, T, depth: per-view lists with
+    None where not given."""
+    maps = [transfer_depth(depth[j], K[j], T[j], K[i], T[i], shape_i) for j in range(len(depth))
+            if j != i and depth[j] is not None and K[j] is not None and T[j] is not None]
+    if not maps:
+        return None
+    return np.fmin.reduce(maps) if len(maps) > 1 else maps[0]
 
 
 def metric_evidence(images, K, T, depth, views, cache=None):
     """For each view index in `views` (posed, with K, without depth): (pixels (M,2), metric depth
-    (M,)): from every other posed view, its depth carried in through the poses where it has
-    depth, else features triangulated against it. K, T, depth: per-view lists with None where
+    (M,)) of features triangulated against every other posed view without depth (views with
+    depth give theirs through `carried_depth`). K, T, depth: per-view lists with None where
     not given. `cache`: a dict kept between calls on the same images, so their features and
     grey images are computed once."""
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
@@ -269,12 +294,9 @@ def metric_evidence(images, K, T, depth, views, cache=None):
             if np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) <= 0:
                 continue
             if depth[j] is not None:
-                # a posed depth view already measures everything the two views both see
-                # (matching features against it too: same accuracy, 4.6x the time; 40
-                # validation scenes, AbsRel 0.2058 -> 0.2068, delta<1.25 0.7435 -> 0.7433)
-                uv, z = transfer_depth(depth[j], K[j], T[j], K[i], T[i], images[i].shape[:2])
-                uv_all.append(uv)
-                z_all.append(z)
+                # a posed depth view already measures everything the two views both see:
+                # `carried_depth` brings it in (matching features against it too gave the
+                # same accuracy in 4.6x the time)
                 continue
             for k in (i, j):
                 if k not in feats:

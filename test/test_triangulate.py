@@ -99,7 +99,8 @@ def test_photo_consistency_tells_right_depth_from_wrong(i):
     z = gt[0][np.round(uv[:, 1]).astype(int).clip(0, 239), np.round(uv[:, 0]).astype(int).clip(0, 319)].astype(np.float64)
     seen = tri.transfer_depth(gt[1], K[1], T[1], K[0], T[0], gt.shape[1:])     # only co-visible pixels
     from scipy.spatial import cKDTree
-    d, _ = cKDTree(seen[0]).query(uv)
+    v, u = np.nonzero(np.isfinite(seen))
+    d, _ = cKDTree(np.c_[u, v]).query(uv)
     uv, z = uv[d < 2][:400], z[d < 2][:400]
     g0, g1 = (tri.grey_image(im)[0].astype(np.float32) for im in s["rgb"][:2])
     right = tri.photo_consistent(g0, g1, uv, z, K[0], K[1], T[0], T[1]) >= tri.MIN_ZNCC
@@ -108,15 +109,28 @@ def test_photo_consistency_tells_right_depth_from_wrong(i):
     assert wrong.mean() < 0.5 * right.mean(), (wrong.mean(), right.mean())
 
 
-def test_transfer_depth_agrees_with_the_other_views_depth():
-    s = _scene(9)
+@pytest.mark.parametrize("i", [9, 16])          # head+wrist, ring (110 deg apart)
+def test_transfer_depth_agrees_with_the_other_views_depth(i):
+    s = _scene(i)
     K, T, gt = s["K"], s["cam_to_world"], s["depth"]
-    uv, z = tri.transfer_depth(gt[1], K[1], T[1], K[0], T[0], gt.shape[1:])
-    assert len(z) > 500
-    g = gt[0][np.round(uv[:, 1]).astype(int).clip(0, 239), np.round(uv[:, 0]).astype(int).clip(0, 319)]
-    # occluded points land behind view 0's surface: most, not all, agree
-    assert np.mean(np.abs(z / g - 1) < 0.02) > 0.5
-    assert np.median(np.abs(z / g - 1)) < 0.02
+    m = tri.transfer_depth(gt[1], K[1], T[1], K[0], T[0], gt.shape[1:])
+    ok = np.isfinite(m)
+    assert m.shape == gt.shape[1:] and ok.mean() > 0.05
+    err = np.abs(m[ok] / gt[0][ok] - 1)
+    # nearest first: what view 1 sees behind view 0's foreground does not land on it; the
+    # pixel grid (rounding, silhouettes, closed splat gaps) leaves a few per cent off
+    assert np.median(err) < 0.005 and np.mean(err < 0.02) > 0.9, (np.median(err), np.mean(err < 0.02))
+    # without the z-buffer's nearest-wins order the far surfaces would show through
+    naive = np.full_like(m, np.nan)
+    v, u = np.nonzero(np.isfinite(gt[1]) & (gt[1] > 0))
+    X = (np.c_[u, v, np.ones(len(u))] @ np.linalg.inv(K[1]).T) * gt[1][v, u][:, None]
+    Xi = X @ (np.linalg.inv(T[0]) @ T[1])[:3, :3].T + (np.linalg.inv(T[0]) @ T[1])[:3, 3]
+    q = Xi @ K[0].T
+    qu, qv = np.round(q[:, 0] / q[:, 2]).astype(int), np.round(q[:, 1] / q[:, 2]).astype(int)
+    inb = (Xi[:, 2] > 0) & (qu >= 0) & (qu < m.shape[1]) & (qv >= 0) & (qv < m.shape[0])
+    naive[qv[inb], qu[inb]] = Xi[inb, 2]                    # raster order, last write wins
+    nok = np.isfinite(naive)
+    assert np.mean(np.abs(naive[nok] / gt[0][nok] - 1) < 0.02) < np.mean(err < 0.02)
 
 
 def test_neighbour_consistency_drops_a_wrong_sample():
