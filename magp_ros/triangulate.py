@@ -237,20 +237,21 @@ def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, min_neighbours=4):
     there). Splat gaps, where view i is closer and j's pixels spread apart, are closed with
     the nearest neighbour where at least `min_neighbours` of the 8 around are filled."""
     h, w = shape_i
-    v, u = np.nonzero(np.isfinite(depth_j) & (depth_j > 0))
-    if len(u) == 0:
-        return np.full((h, w), np.nan, np.float32)
     # pixel (u, v) at depth z in view j lands at q = z P [u, v, 1] + p in view i (homogeneous;
-    # its third coordinate is the depth in view i)
+    # its third coordinate is the depth in view i); on j's whole pixel grid at once
     T = np.linalg.inv(T_i) @ T_j
     P = (K_i @ T[:3, :3] @ np.linalg.inv(K_j)).astype(np.float32)
     p = (K_i @ T[:3, 3]).astype(np.float32)
-    z = depth_j[v, u].astype(np.float32)
-    q = (np.stack([u, v, np.ones_like(u)], 1).astype(np.float32) @ P.T) * z[:, None] + p
-    zi = q[:, 2]
+    z = np.asarray(depth_j, np.float32)
+    gu = np.arange(z.shape[1], dtype=np.float32)[None]
+    gv = np.arange(z.shape[0], dtype=np.float32)[:, None]
+    qx, qy, zi = ((P[k, 0] * gu + P[k, 1] * gv + P[k, 2]) * z + p[k] for k in range(3))
     with np.errstate(divide="ignore", invalid="ignore"):
-        ui, vi = np.round(q[:, 0] / zi), np.round(q[:, 1] / zi)
-    ok = (zi > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)        # NaN fails every test
+        ui, vi = np.round(qx / zi), np.round(qy / zi)
+        # invalid depth (NaN, 0, inf) and points behind view i or outside it land nowhere
+        ok = (z > 0) & np.isfinite(z) & (zi > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    if not ok.any():
+        return np.full((h, w), np.nan, np.float32)
     flat = vi[ok].astype(np.int64) * w + ui[ok].astype(np.int64)
     out = np.full(h * w, np.inf, np.float32)
     np.minimum.at(out, flat, zi[ok])            # a z-buffer: the nearest lands
