@@ -222,7 +222,7 @@ def depth_to_model(d, w, h):
 
 
 def rig_depth(images, K, T, D, cache=None):
-    """{view: (sparse depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
+    """{view: (depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
     that have K and a pose but no depth, when another view is posed: every pixel of the posed
     depth views carried in (nearest first), and features triangulated against the other posed
     views where none landed (`magp_ros.triangulate`; `cache` as for its `metric_evidence`).
