@@ -129,7 +129,6 @@ class ProbeHead(nn.Module):
         # pull towards the clicked surface point in 3D, in units of its depth (scale-free, so
         # every setting can use it): the pointers can gather an object across both views
         self.near_3d = nn.Parameter(torch.full((n_queries,), -2.0))
-        q = n_queries // 2
         per_obj = dim * q + 3 * q + q * (q - 1) // 2 + 4
         # membership: is a patch part of the clicked object? (its features against the object's
         # queries, and scale-free geometry relative to the clicked point); trained on view 0's
