@@ -60,13 +60,15 @@ def fundamental(K0, K1, T0, T1):
     return np.linalg.inv(K1).T @ tx @ R @ np.linalg.inv(K0)
 
 
-def epipolar_matches(f0, f1, F, band_px, chunk=1024):
+def epipolar_matches(f0, f1, F, band_px, chunk=256):
     """Indices (i0, i1) of mutual-best descriptor matches that lie within band_px of each
     other's epipolar line and pass the ratio test among the candidates in the band. Rows go
-    in chunks, so memory stays bounded for thousands of keypoints: per chunk one BLAS product
-    gives every descriptor similarity (gathering the in-band pairs' descriptors instead cost
-    2 GB and 3.5 s at 4000 keypoints a view), out-of-band pairs are masked, and the rows' two
-    best and the columns' best so far are kept."""
+    in chunks, so memory stays bounded for thousands of keypoints. The rows are taken in the
+    order of their epipolar lines around view 1's epipole, so a chunk's lines lie close
+    together and its in-band candidates are a small share of view 1's keypoints: one BLAS
+    product gives those descriptor similarities, out-of-band pairs are masked, and the rows'
+    two best and the columns' best so far are kept. (Every similarity, as before, cost 2.3x
+    the time at 4300 keypoints a view; gathering each in-band pair's descriptors, 2 GB.)"""
     (p0, d0), (p1, d1) = f0, f1
     n0, n1 = len(p0), len(p1)
     if n0 < 2 or n1 < 2:
@@ -78,16 +80,24 @@ def epipolar_matches(f0, f1, F, band_px, chunk=1024):
         return (l / norm).astype(np.float32)
 
     l0, l1 = unit_lines(h1 @ F), unit_lines(h0 @ F.T)                   # lines in view 0 / view 1
+    # every line F x0 passes through view 1's epipole (the left null vector of F): in F's
+    # left singular basis it is (s1 v1.x0, s2 v2.x0, 0), and its angle orders the pencil,
+    # whether the epipole is in the image or at infinity
+    _, sv, Vt = np.linalg.svd(F)
+    order = np.argsort(np.mod(np.arctan2(sv[1] * (h0 @ Vt[1]), sv[0] * (h0 @ Vt[0])), np.pi), kind="stable")
     h0, h1 = h0.astype(np.float32), h1.astype(np.float32)
     col_best = np.full(n1, -np.inf, np.float32)                         # best similarity per column
     col_row = np.full(n1, -1)
-    cidx = np.arange(n1)
     dist = lambda s: np.sqrt(np.maximum(2 - 2 * s, 0))                  # noqa: E731
     i0, i1 = [], []
     for a in range(0, n0, chunk):
-        band = np.abs(l1[a:a + chunk] @ h1.T) < band_px
-        band &= np.abs(h0[a:a + chunk] @ l0.T) < band_px
-        S = d0[a:a + chunk] @ d1.T                                      # unit RootSIFT: cosines
+        rows = order[a:a + chunk]
+        band = np.abs(l1[rows] @ h1.T) < band_px                        # (c, n1)
+        cols = np.flatnonzero(band.any(0))
+        if len(cols) == 0:
+            continue
+        band = band[:, cols] & (np.abs(h0[rows] @ l0[cols].T) < band_px)
+        S = d0[rows] @ d1[cols].T                                       # unit RootSIFT: cosines
         S[~band] = -np.inf
         ridx = np.arange(len(S))
         best = S.argmax(1)
@@ -96,15 +106,19 @@ def epipolar_matches(f0, f1, F, band_px, chunk=1024):
         s2 = S.max(1)                                                   # the runner-up in the band
         S[ridx, best] = s1
         cb = S.argmax(0)
-        cv = S[cb, cidx]
-        better = cv > col_best
-        col_best[better], col_row[better] = cv[better], cb[better] + a
+        cv = S[cb, np.arange(len(cols))]
+        better = cv > col_best[cols]
+        col_best[cols[better]], col_row[cols[better]] = cv[better], rows[cb[better]]
         ok = np.isfinite(s1) & (dist(s1) < RATIO * np.where(np.isfinite(s2), dist(s2), np.inf))
-        i0.append(ridx[ok] + a)
-        i1.append(best[ok])
+        i0.append(rows[ok])
+        i1.append(cols[best[ok]])
+    if not i0:
+        return np.zeros(0, int), np.zeros(0, int)
     i0, i1 = np.concatenate(i0), np.concatenate(i1)
     mutual = col_row[i1] == i0          # the match must also be its column's best
-    return i0[mutual], i1[mutual]
+    i0, i1 = i0[mutual], i1[mutual]
+    o = np.argsort(i0, kind="stable")   # in view 0's keypoint order
+    return i0[o], i1[o]
 
 
 def triangulate(p0, p1, K0, K1, T0, T1):
@@ -164,8 +178,9 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     """Best ZNCC (M,) over surface orientations between the (2r+1)^2 patch of view i around
     each pixel uv (M,2) and view j's image through the plane at depth z with that orientation
     (the plane's homography). grey_*: float32 (H,W). -1 where a patch leaves an image.
-    Fronto-parallel planes are tried first; only the patches they fail are tried at every
-    orientation (most matches of a narrow baseline pass the first)."""
+    Fronto-parallel planes are tried first, then the world axes, then the tilts; each stage
+    tries only the patches the earlier ones failed (most matches of a narrow baseline pass the
+    first, most on table tops and floors the second)."""
     m = len(z)
     best = np.full(m, -1.0)
     if m == 0:
@@ -174,37 +189,43 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     X = (np.c_[uv, np.ones(m)] @ Ki_inv.T) * z[:, None]                      # (M,3) camera i
     T = np.linalg.inv(T_j) @ T_i
     R, t = T[:3, :3], T[:3, 3]
-    g = np.arange(-r, r + 1, dtype=np.float64)
-    off = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
-    px = uv[:, None, :] + off[None]                                         # (M,P,2)
-    ray = np.concatenate([px, np.ones(px.shape[:2] + (1,))], -1) @ Ki_inv.T  # (M,P,3), z = 1
-    pi = _bilinear(grey_i, px[..., 0], px[..., 1])                          # (M,P)
+    g = np.arange(-r, r + 1, dtype=np.float32)
+    du, dv = (o.ravel() for o in np.meshgrid(g, g))                         # (P,) offsets
+    # patch pixels as (M,P) planes of x and y, in float32 (numpy runs ~4x slower over a
+    # trailing axis of 3)
+    x = uv[:, :1].astype(np.float32) + du[None]
+    y = uv[:, 1:].astype(np.float32) + dv[None]
+    pi = _bilinear(grey_i, x, y)                                            # (M,P)
     a = pi - pi.mean(1, keepdims=True)
     na = np.sqrt((a * a).sum(1))
     normals = _plane_normals(X, T_i[:3, :3])                                # (M,N,3)
-    # Through the plane n.Y = d, the pixel of ray y maps to K_j (R y + t (n.y) / d): the part
-    # K_j R y is the same for every orientation, so only the scalar (n.y) / d varies with it.
-    base = (ray @ (K_j @ R).T).astype(np.float32)                           # (M,P,3)
+    # Through the plane n.Y = d, the pixel (x, y) maps to K_j (R ray + t (n.ray) / d) with
+    # ray = K_i^-1 (x, y, 1): the part H (x, y, 1), H = K_j R K_i^-1, is the same for every
+    # orientation, and only the scalar (n.ray) / d = g.(x, y, 1), g = K_i^-T n / d, varies
+    H = (K_j @ R @ Ki_inv).astype(np.float32)
+    base = [H[k, 0] * x + H[k, 1] * y + H[k, 2] for k in range(3)]         # 3 x (M,P)
     kt = (K_j @ t).astype(np.float32)                                       # (3,)
-    ray32 = ray.astype(np.float32)
     todo = np.arange(m)
-    for n in (normals[:, :1], normals[:, 1:]):
+    # fronto-parallel first, then the world axes (table tops, floors, walls), then the tilts:
+    # a patch that passes one stage is done, so the order changes the cost, not the decision
+    n_tilt = normals.shape[1] - 4
+    for n in (normals[:, :1], normals[:, 1 + n_tilt:], normals[:, 1:1 + n_tilt]):
         if len(todo) == 0:
             break
         n, Xs = n[todo], X[todo]
         d = np.einsum("mnk,mk->mn", n, Xs)                                  # (M,N)
-        nd = (n / d[..., None]).astype(np.float32)                          # n / d
-        y = ray32[todo]
         with np.errstate(divide="ignore", invalid="ignore"):
-            s = (nd[:, :, None, 0] * y[:, None, :, 0] + nd[:, :, None, 1] * y[:, None, :, 1]
-                 + nd[:, :, None, 2] * y[:, None, :, 2])                    # (M,N,P) (n.y)/d
-            bq = base[todo][:, None]
-            qz = bq[..., 2] + kt[2] * s
-            qx = (bq[..., 0] + kt[0] * s) / qz
-            qy = (bq[..., 1] + kt[1] * s) / qz
-        # the plane in front of camera i along the ray ((n.y) d > 0), and of camera j
-        bad = ~((s > 0) & (qz > 0) & np.isfinite(qx) & np.isfinite(qy))
-        pj = _bilinear(grey_j, np.where(bad, -10.0, qx), np.where(bad, -10.0, qy))
+            gv = ((n / d[..., None]) @ Ki_inv).astype(np.float32)           # (M,N,3) K_i^-T n / d
+            xs, ys = x[todo][:, None], y[todo][:, None]                     # (M,1,P)
+            s = gv[..., :1] * xs + gv[..., 1:2] * ys + gv[..., 2:]          # (M,N,P) (n.ray)/d
+            qz = base[2][todo][:, None] + kt[2] * s
+            qx = (base[0][todo][:, None] + kt[0] * s) / qz
+            qy = (base[1][todo][:, None] + kt[1] * s) / qz
+            # the plane in front of camera i along the ray ((n.ray) d > 0), and of camera j
+            bad = ~((s > 0) & (qz > 0) & np.isfinite(qx) & np.isfinite(qy))
+        qx[bad] = -10.0
+        qy[bad] = -10.0
+        pj = _bilinear(grey_j, qx, qy)
         b = pj - pj.mean(2, keepdims=True)
         with np.errstate(invalid="ignore"):
             zncc = (a[todo, None] * b).sum(2) / (na[todo, None] * np.sqrt((b * b).sum(2)) + 1e-6)
