@@ -224,19 +224,25 @@ def depth_to_model(d, w, h):
 def rig_depth(images, K, T, D, cache=None):
     """{view: (depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
     that have K and a pose but no depth, when another view is posed: every pixel of the posed
-    depth views carried in (nearest first), and features triangulated against the other posed
-    views where none landed (`magp_ros.triangulate`; `cache` as for its `metric_evidence`).
-    The sample count is the number of pixels with depth."""
+    depth views carried in (nearest first), features triangulated against the other posed
+    views where none landed (`magp_ros.triangulate`; `cache` as for its `metric_evidence`),
+    and where still nothing is, the depth of stereo pairs among the views without depth
+    (`stereo_pairs`): a pair's own views get it directly, the others carried in like a depth
+    camera's. The sample count is the number of pixels with depth."""
     from magp_ros import triangulate as tri
 
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
     need = [i for i in posed if D[i] is None]
     if len(posed) < 2 or not need:
         return {}
-    out = {}
-    for i, (uv, z) in tri.metric_evidence(images, K, T, D, need, cache).items():
+    cache = {} if cache is None else cache
+    evidence = tri.metric_evidence(images, K, T, D, need, cache)
+    for i, (uv, z) in evidence.items():
         keep = tri.neighbour_consistent(uv, z)
-        uv, z = uv[keep], z[keep]
+        evidence[i] = (uv[keep], z[keep])
+    dense = stereo_pairs(images, K, T, need, evidence, cache)
+    out = {}
+    for i, (uv, z) in evidence.items():
         h, w = images[i].shape[:2]
         d = tri.carried_depth(K, T, D, i, (h, w))
         d = np.full((h, w), np.nan, np.float32) if d is None else d
@@ -244,10 +250,49 @@ def rig_depth(images, K, T, D, cache=None):
         r, c = np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
         free = np.isnan(d[r, c])
         d[r[free], c[free]] = z[free]
+        if i in dense:
+            np.copyto(d, dense[i], where=np.isnan(d))
+        elif dense:
+            # a view beside a stereo pair (a wrist camera) gets the pair's depth carried in,
+            # as from a depth camera
+            carried = tri.carried_depth(K, T, [dense.get(j) for j in range(len(images))], i, (h, w))
+            if carried is not None:
+                np.copyto(d, carried, where=np.isnan(d))
         n = int(np.isfinite(d).sum())
         if n < tri.MIN_POINTS:
             continue
         out[i] = (d, n)
+    return out
+
+
+def stereo_pairs(images, K, T, views, evidence, cache):
+    """{view: depth (H,W), NaN where unmatched} for the views in `views` (posed, without
+    depth) that form a stereo pair with another of them: the left view's depth by semi-global
+    matching (`magp_ros.stereo.pair_depth`, searched from a little nearer than its nearest
+    triangulated sample), the right view's that depth carried over (`transfer_depth`)."""
+    from magp_ros import stereo
+    from magp_ros import triangulate as tri
+
+    greys = cache.setdefault('greys', {})
+    out = {}
+    for a in views:
+        for b in views:
+            if a == b or a in out:
+                continue
+            for k in (a, b):
+                if k not in greys:
+                    g, f = tri.grey_image(images[k])
+                    greys[k] = g.astype(np.float32), f
+            (ga, fa), (gb, _) = greys[a], greys[b]
+            z = evidence.get(a, (None, np.zeros(0)))[1]
+            z_min = float(np.quantile(z, 0.01)) / 1.5 if len(z) >= tri.MIN_POINTS else None
+            shape = images[a].shape[:2]
+            d = stereo.pair_depth(ga.astype(np.uint8), gb.astype(np.uint8), fa, K[a], K[b], T[a], T[b], shape, z_min)
+            if d is None or not np.isfinite(d).any():
+                continue
+            out[a] = d
+            if b not in out:
+                out[b] = tri.transfer_depth(d, K[a], T[a], K[b], T[b], images[b].shape[:2])
     return out
 
 

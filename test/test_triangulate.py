@@ -133,6 +133,33 @@ def test_transfer_depth_agrees_with_the_other_views_depth(i):
     assert np.mean(np.abs(naive[nok] / gt[0][nok] - 1) < 0.02) < np.mean(err < 0.02)
 
 
+def test_transfer_depth_covers_a_surface_the_view_sees_closer():
+    # a wall 2 m in front of view j; view i 1.5 m closer to it sees every wall pixel 4x as
+    # wide: carried pixel by pixel it would be dots a quarter of the width apart
+    K = np.array([[300.0, 0, 159.5], [0, 300, 119.5], [0, 0, 1]])
+    Tj, Ti = np.eye(4), np.eye(4)
+    Ti[:3, 3] = [0.05, -0.02, 1.5]
+    m = tri.transfer_depth(np.full((240, 320), 2.0, np.float32), K, Tj, K, Ti, (240, 320))
+    assert np.isfinite(m).all()
+    np.testing.assert_allclose(m, 0.5, rtol=1e-5)
+
+
+def test_transfer_depth_into_a_close_up_wrist_view():
+    # a stereo head's two views carried into the wrist camera of the same rig (held-out scene
+    # 1 with 3 views): the wrist is 0.26 m from what it sees, the head 1.6 m
+    from magp_ros.synth import sample_views
+
+    s = sample_views(ev.HELDOUT_SEED_BASE + 1, 3, 320, 240, ev.KINDS[1])
+    assert s["rig"] == "stereo+wrist"
+    K, T, gt = list(s["K"]), list(s["cam_to_world"]), s["depth"]
+    m = tri.carried_depth(K, T, [gt[0], gt[1], None], 2, (240, 320))
+    ok = np.isfinite(m)
+    err = np.abs(m[ok] / gt[2][ok] - 1)
+    # (single-pixel splats: 24 % covered, 64 % of it off by > 25 %: the background between them)
+    assert ok.mean() > 0.8, ok.mean()
+    assert np.mean(err > 0.25) < 0.2 and np.median(err) < 0.01, (np.mean(err > 0.25), np.median(err))
+
+
 def test_neighbour_consistency_drops_a_wrong_sample():
     rng = np.random.default_rng(1)
     uv = rng.uniform(0, 100, (200, 2))

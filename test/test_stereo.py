@@ -1,0 +1,112 @@
+"""magp_ros.stereo: dense depth of a posed stereo pair, against the synthetic ground truth.
+Which pairs count as stereo, that the depth is metric and exact where matched (rectified and
+toed-in pairs alike), that it scales with the baseline, and what the Reconstructor makes of it."""
+
+import numpy as np
+import pytest
+
+from magp_ros import eval as ev
+from magp_ros import stereo
+from magp_ros import triangulate as tri
+from magp_ros.reconstructor import Reconstructor, rig_depth
+from magp_ros.synth import look_at, render, sample_scene
+
+
+def _pair_depth(rgb, K, T, a=0, b=1, z_min=None):
+    (ga, fa), (gb, _) = tri.grey_image(rgb[a]), tri.grey_image(rgb[b])
+    return stereo.pair_depth(ga, gb, fa, K[a], K[b], T[a], T[b], rgb[a].shape[:2], z_min)
+
+
+def _errors(z, gt):
+    m = np.isfinite(z)
+    return m.mean(), np.abs(z[m] / gt[m] - 1)
+
+
+def test_only_side_by_side_pairs_are_stereo():
+    kinds = {}
+    for i in range(12):
+        s = ev.heldout_scene(i)
+        K, T = s["K"], s["cam_to_world"]
+        left_right = stereo.rectification(K[0], K[1], T[0], T[1], (320, 240)) is not None
+        right_left = stereo.rectification(K[1], K[0], T[1], T[0], (320, 240)) is not None
+        kinds.setdefault(s["rig"], set()).add((left_right, right_left))
+    # the synthetic stereo rigs put view 1 on view 0's right; head + wrist, ring and moving
+    # wrist pairs look at the scene from different directions and are refused both ways
+    assert kinds["stereo"] == {(True, False)}
+    for rig in ("head+wrist", "ring", "wrist"):
+        assert kinds.get(rig, {(False, False)}) == {(False, False)}, rig
+
+
+def test_a_forward_baseline_or_a_vertical_one_is_not_stereo():
+    K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    T0 = np.eye(4)
+    T1 = np.eye(4)
+    T1[:3, 3] = [0.02, 0, 0.1]                    # mostly along the view: epipole in the image
+    assert stereo.rectification(K, K, T0, T1, (320, 240)) is None
+    T1[:3, 3] = [0.02, 0.1, 0]                    # above / below rather than beside
+    assert stereo.rectification(K, K, T0, T1, (320, 240)) is None
+    T1[:3, 3] = [0.1, 0.02, 0.01]
+    assert stereo.rectification(K, K, T0, T1, (320, 240)) is not None
+
+
+@pytest.mark.parametrize("i", [0, 5, 13])
+def test_pair_depth_is_metric_on_rectified_pairs(i):
+    s = ev.heldout_scene(i)
+    assert s["rig"] == "stereo"
+    frac, e = _errors(_pair_depth(s["rgb"], s["K"], s["cam_to_world"]), s["depth"][0])
+    # (sub-pixel disparities at a 160-300 px focal length: about 1 % where matched)
+    assert frac > 0.4, frac
+    assert np.median(e) < 0.015, np.median(e)
+    assert np.mean(e < 0.05) > 0.9, np.mean(e < 0.05)
+    assert np.mean(e > 0.25) < 0.05, np.mean(e > 0.25)
+
+
+def _toed_in_pair(seed=3):
+    """A stereo head whose cameras are not rectified: different intrinsics, the right camera
+    turned 4 degrees inward and rolled 2 degrees."""
+    rng = np.random.default_rng(seed)
+    scene = sample_scene(rng, "tabletop")
+    K0 = np.array([[260.0, 0, 158], [0, 262, 121], [0, 0, 1]])
+    K1 = np.array([[240.0, 0, 163], [0, 239, 118], [0, 0, 1]])
+    eye, target = np.array([0.0, -0.9, 0.9]), np.array([0.0, 0.0, 0.05])
+    T0 = look_at(eye, target)
+    T1 = look_at(eye + T0[:3, 0] * 0.1, target + T0[:3, 0] * 0.03, roll=np.radians(2))
+    views = [render(scene, K, T, 320, 240, rng=rng) for K, T in ((K0, T0), (K1, T1))]
+    return [v["rgb"] for v in views], [K0, K1], [T0, T1], [v["depth"] for v in views]
+
+
+def test_pair_depth_rectifies_a_toed_in_pair_with_the_given_cameras():
+    rgb, K, T, gt = _toed_in_pair()
+    frac, e = _errors(_pair_depth(rgb, K, T), gt[0])
+    assert frac > 0.4, frac
+    assert np.median(e) < 0.015, np.median(e)
+    assert np.mean(e < 0.05) > 0.85, np.mean(e < 0.05)
+    assert np.mean(e > 0.25) < 0.05, np.mean(e > 0.25)
+    # the wrong view order is no stereo pair
+    assert _pair_depth(rgb, K, T, 1, 0) is None
+
+
+def test_pair_depth_scales_with_the_baseline():
+    s = ev.heldout_scene(1)
+    K, T = s["K"], s["cam_to_world"].copy()
+    z = _pair_depth(s["rgb"], K, T, z_min=0.3)
+    T2 = T.copy()
+    T2[:, :3, 3] *= 2.5
+    z2 = _pair_depth(s["rgb"], K, T2, z_min=0.75)
+    np.testing.assert_array_equal(np.isfinite(z), np.isfinite(z2))
+    m = np.isfinite(z)
+    np.testing.assert_allclose(z2[m], 2.5 * z[m], rtol=1e-5)
+
+
+def test_rig_depth_of_a_stereo_pair_is_dense_and_the_output_follows_it():
+    s = ev.heldout_scene(5)
+    K, T, gt = list(s["K"]), list(s["cam_to_world"]), s["depth"]
+    rd = rig_depth(list(s["rgb"]), K, T, [None, None])
+    for v in (0, 1):                               # the right view gets the left's, carried over
+        frac, e = _errors(rd[v][0], gt[v])
+        assert frac > 0.4 and np.median(e) < 0.015, (v, frac, np.median(e))
+    out = Reconstructor(num_threads=1)(list(s["rgb"]), K=K, cam_to_world=T)
+    r = np.maximum(out["depth"] / gt, gt / out["depth"])
+    # (features alone, before the pair's matching: 0.66 and 0.916)
+    assert np.mean(r < 1.03) > 0.8, np.mean(r < 1.03)
+    assert np.mean(r < 1.25) > 0.94, np.mean(r < 1.25)
