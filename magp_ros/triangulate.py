@@ -286,11 +286,15 @@ def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, min_neighbours=4):
     f_ratio = np.float32(np.sqrt(abs(np.linalg.det(K_i[:2, :2]) / np.linalg.det(K_j[:2, :2]))))
     size = np.clip(np.ceil(f_ratio * z[ok] / zi - 0.25), 1, m).astype(np.int64)
     out = np.full(h * w, np.inf, np.float32)
-    for k in np.unique(size):
-        sel = np.flatnonzero(size == k)
-        u0 = np.round(x[sel] - (k - 1) / 2).astype(np.int64)
-        v0 = np.round(y[sel] - (k - 1) / 2).astype(np.int64)
-        zk = zi[sel]
+    counts = np.bincount(size, minlength=m + 1)             # (not np.unique: a sort, 10 ms at VGA)
+    for k in np.flatnonzero(counts):
+        if counts[k] == len(size):                          # one size for all: no gathering
+            xk, yk, zk = x, y, zi
+        else:
+            sel = np.flatnonzero(size == k)
+            xk, yk, zk = x[sel], y[sel], zi[sel]
+        u0 = np.round(xk - (k - 1) / 2).astype(np.int64)
+        v0 = np.round(yk - (k - 1) / 2).astype(np.int64)
         for dv in range(k):
             for du in range(k):
                 u, v = u0 + du, v0 + dv
