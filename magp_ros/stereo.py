@@ -80,6 +80,8 @@ def pair_depth(grey0, grey1, scale, K0, K1, T0, T1, shape, z_min=None):
     f = K_new[0, 0]
     z_min = MIN_DEPTH_BASELINES * B if z_min is None or not z_min > 0 else z_min
     num = int(min(max(16, math.ceil(f * B / z_min / 16) * 16), max(16, (wk // 2) // 16 * 16)))
+    if wk <= num + BLOCK or hk < BLOCK:
+        return None                      # too small to search a single disparity range
     sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=BLOCK,
                                  P1=8 * BLOCK * BLOCK, P2=32 * BLOCK * BLOCK, disp12MaxDiff=1,
                                  uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,

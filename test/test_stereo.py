@@ -110,3 +110,15 @@ def test_rig_depth_of_a_stereo_pair_is_dense_and_the_output_follows_it():
     # (features alone, before the pair's matching: 0.66 and 0.916)
     assert np.mean(r < 1.03) > 0.8, np.mean(r < 1.03)
     assert np.mean(r < 1.25) > 0.94, np.mean(r < 1.25)
+
+
+@pytest.mark.parametrize("w,h", [(1, 1), (4, 3), (16, 12), (8, 64), (33, 20)])
+def test_tiny_posed_pairs_are_no_error(w, h):
+    # a stereo pair too small for any disparity range gets no matching, and no exception
+    rng = np.random.default_rng(0)
+    ims = [rng.integers(0, 255, (h, w, 3), dtype=np.uint8) for _ in range(2)]
+    K = np.array([[w * 1.0, 0, (w - 1) / 2], [0, w * 1.0, (h - 1) / 2], [0, 0, 1]])
+    T1 = np.eye(4)
+    T1[0, 3] = 0.1
+    out = Reconstructor(num_threads=1)(ims, K=[K, K], cam_to_world=[np.eye(4), T1])
+    assert out["depth"].shape == (2, h, w) and np.isfinite(out["depth"]).all()
