@@ -265,11 +265,16 @@ def rig_depth(images, K, T, D, cache=None):
     return out
 
 
+STEREO_SCALE_SAMPLES = 20     # triangulated features on a stereo view that set its scale
+
+
 def stereo_pairs(images, K, T, views, evidence, cache):
     """{view: depth (H,W), NaN where unmatched} for the views in `views` (posed, without
     depth) that form a stereo pair with another of them: the left view's depth by semi-global
     matching (`magp_ros.stereo.pair_depth`, searched from a little nearer than its nearest
-    triangulated sample), the right view's that depth carried over (`transfer_depth`)."""
+    triangulated sample) and scaled to its triangulated features where at least
+    STEREO_SCALE_SAMPLES lie on it, the right view's that depth carried over
+    (`transfer_depth`)."""
     from magp_ros import stereo
     from magp_ros import triangulate as tri
 
@@ -284,12 +289,19 @@ def stereo_pairs(images, K, T, views, evidence, cache):
                     g, f = tri.grey_image(images[k])
                     greys[k] = g.astype(np.float32), f
             (ga, fa), (gb, _) = greys[a], greys[b]
-            z = evidence.get(a, (None, np.zeros(0)))[1]
+            uv, z = evidence.get(a, (np.zeros((0, 2)), np.zeros(0)))
             z_min = float(np.quantile(z, 0.01)) / 1.5 if len(z) >= tri.MIN_POINTS else None
             shape = images[a].shape[:2]
             d = stereo.pair_depth(ga.astype(np.uint8), gb.astype(np.uint8), fa, K[a], K[b], T[a], T[b], shape, z_min)
             if d is None or not np.isfinite(d).any():
                 continue
+            # sub-pixel disparities are biased by a scene-dependent 0.3-0.8 %; the triangulated
+            # features (sub-pixel keypoints, photometrically checked) are not, and set the scale
+            r = np.clip(np.round(uv[:, 1]).astype(int), 0, shape[0] - 1)
+            c = np.clip(np.round(uv[:, 0]).astype(int), 0, shape[1] - 1)
+            at = np.isfinite(d[r, c])
+            if at.sum() >= STEREO_SCALE_SAMPLES:
+                d *= np.float32(np.median(z[at] / d[r[at], c[at]]))
             out[a] = d
             if b not in out:
                 out[b] = tri.transfer_depth(d, K[a], T[a], K[b], T[b], images[b].shape[:2])
