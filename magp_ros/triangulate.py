@@ -33,6 +33,8 @@ PATCH_R = 7             # photometric check: (2r+1)^2 patch at MAX_SIDE
 MIN_ZNCC = 0.8          # (held-out scenes 0-39, wide-baseline rigs: wrong matches kept 1068 -> 135,
                         #  right ones 7093 -> 6561)
 
+CARRY_ONLY_FRACTION = 0.3   # posed views with depth at this share of pixels are carried in, not matched
+
 N_FEATURES = 8000       # many weak features: the low-contrast floors and walls need samples too
 CONTRAST = 0.002        # (0.02 -> 0.002 took image+camera delta<1.25 from 0.54 to 0.67)
 
@@ -324,9 +326,9 @@ def carried_depth(K, T, depth, i, shape_i):
 
 def metric_evidence(images, K, T, depth, views, cache=None):
     """For each view index in `views` (posed, with K, without depth): (pixels (M,2), metric depth
-    (M,)) of features triangulated against every other posed view without depth (views with
-    depth give theirs through `carried_depth`). K, T, depth: per-view lists with None where
-    not given. `cache`: a dict kept between calls on the same images, so their features and
+    (M,)) of features triangulated against every other posed view but those with dense depth
+    (at least CARRY_ONLY_FRACTION of the pixels: they give theirs through `carried_depth`).
+    K, T, depth: per-view lists with None where not given. `cache`: a dict kept between calls on the same images, so their features and
     grey images are computed once."""
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
     cache = {} if cache is None else cache
@@ -339,10 +341,11 @@ def metric_evidence(images, K, T, depth, views, cache=None):
                 continue
             if np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) <= 0:
                 continue
-            if depth[j] is not None:
-                # a posed depth view already measures everything the two views both see:
-                # `carried_depth` brings it in (matching features against it too gave the
-                # same accuracy in 4.6x the time)
+            if depth[j] is not None and np.count_nonzero(np.isfinite(depth[j])) >= CARRY_ONLY_FRACTION * depth[j].size:
+                # a posed depth camera's view already measures everything the two views both
+                # see: `carried_depth` brings it in (matching features against it too gave the
+                # same accuracy in 4.6x the time). Sparse depth (another view's triangulated
+                # features, in the second pass for views posed by matching) carries too little
                 continue
             for k in (i, j):
                 if k not in feats:

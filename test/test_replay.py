@@ -125,6 +125,25 @@ def test_sqlite3_rgb_only_three_cameras(tmp_path, capsys):
     assert report['sets_evaluated'] == 2
 
 
+def test_room_bag_matches_the_model_card(tmp_path, capsys):
+    """The RGB-only room bag's figures are the model card's. Its third camera has no pose: it
+    is posed by matching and triangulated against the two posed cameras' triangulated depth
+    in a second pass (when that depth was only carried in, not matched against, its δ<1.25
+    fell from 0.86 to 0.72 and the bag's from 0.842 to 0.796)."""
+    from test_replay_process import _card_row
+
+    out = tmp_path / 'room'
+    status, stdout, _ = run(capsys, ROOM, '-o', out, '--params-file', BAGS / 'room_rgb_3cam.yaml', '--eval')
+    assert status == 0, stdout
+    got = json.loads((tmp_path / 'room.eval.json').read_text())
+    card = _card_row('room_rgb_3cam')
+    assert got['sets_evaluated'] == card['sets'] == 12
+    for key, tol in (('depth_abs', 5e-3), ('depth_absrel', 2e-3), ('depth_d1.25', 5e-3),
+                     ('points_absrel', 2e-3), ('points_d1.25', 5e-3)):
+        kind, metric = key.split('_')
+        assert abs(got[kind][metric] - card[key]) <= tol, (key, got[kind][metric], card[key])
+
+
 # -- discovery ----------------------------------------------------------------------------------
 
 def test_discover_cameras_rules():
