@@ -130,18 +130,14 @@ def test_room_bag_matches_the_model_card(tmp_path, capsys):
     is posed by matching and triangulated against the two posed cameras' triangulated depth
     in a second pass (when that depth was only carried in, not matched against, its δ<1.25
     fell from 0.86 to 0.72 and the bag's from 0.842 to 0.796)."""
-    from test_replay_process import _card_row
+    from test_replay_process import assert_card_figures
 
     out = tmp_path / 'room'
     status, stdout, _ = run(capsys, ROOM, '-o', out, '--params-file', BAGS / 'room_rgb_3cam.yaml', '--eval')
     assert status == 0, stdout
     got = json.loads((tmp_path / 'room.eval.json').read_text())
-    card = _card_row('room_rgb_3cam')
-    assert got['sets_evaluated'] == card['sets'] == 12
-    for key, tol in (('depth_abs', 5e-3), ('depth_absrel', 2e-3), ('depth_d1.25', 5e-3),
-                     ('points_absrel', 2e-3), ('points_d1.25', 5e-3)):
-        kind, metric = key.split('_')
-        assert abs(got[kind][metric] - card[key]) <= tol, (key, got[kind][metric], card[key])
+    assert got['sets_evaluated'] == 12
+    assert_card_figures(got, 'room_rgb_3cam', (5e-3, 2e-3, 5e-3))
 
 
 # -- discovery ----------------------------------------------------------------------------------

@@ -222,6 +222,18 @@ def _card_row(bag):
     return dict(zip(keys, map(float, cells[1:])))
 
 
+def assert_card_figures(got, bag, tols):
+    """A replay's --eval report `got` has `bag`'s model-card figures, each within its tolerance
+    (tols: (abs, absrel, δ<1.25))."""
+    card = _card_row(bag)
+    assert got['sets_evaluated'] == card['sets']
+    t_abs, t_rel, t_delta = tols
+    for key, tol in (('depth_abs', t_abs), ('depth_absrel', t_rel), ('depth_d1.25', t_delta),
+                     ('points_absrel', t_rel), ('points_d1.25', t_delta)):
+        kind, metric = key.split('_')
+        assert abs(got[kind][metric] - card[key]) <= tol, (bag, key, got[kind][metric], card[key])
+
+
 def test_demo_matches_the_model_card(start_executable, tmp_path):
     """`make demo`'s replay of the tabletop bag gives the figures the model card states."""
     import json
@@ -229,9 +241,5 @@ def test_demo_matches_the_model_card(start_executable, tmp_path):
     proc = start_executable('magp_replay', TABLETOP, '-o', out, '--eval')
     assert proc.wait(timeout=600) == 0, proc.read_log()
     got = json.loads((tmp_path / 'demo.eval.json').read_text())
-    card = _card_row('tabletop_rgbd_2cam')
-    assert got['sets_evaluated'] == card['sets'] == 150
-    for key, tol in (('depth_abs', 3e-4), ('depth_absrel', 3e-4), ('depth_d1.25', 2e-3),
-                     ('points_absrel', 3e-4), ('points_d1.25', 2e-3)):
-        kind, metric = key.split('_')
-        assert abs(got[kind][metric] - card[key]) <= tol, (key, got[kind][metric], card[key])
+    assert got['sets_evaluated'] == 150
+    assert_card_figures(got, 'tabletop_rgbd_2cam', (3e-4, 3e-4, 2e-3))
