@@ -282,7 +282,7 @@ def stereo_pairs(images, K, T, views, evidence, cache):
     out = {}
     for a in views:
         for b in views:
-            if a == b or a in out:
+            if a == b or a in out or not stereo.side_by_side(T[a], T[b]):
                 continue
             for k in (a, b):
                 if k not in greys:

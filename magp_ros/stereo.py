@@ -31,32 +31,33 @@ def _rot_between_deg(a, b):
     return math.degrees(math.acos(float(np.clip(np.dot(a, b), -1.0, 1.0))))
 
 
-def rectification(K0, K1, T0, T1, size):
-    """Rectifying the pair (view 0 left, view 1 right) for images of `size` (W, H): (H0, H1,
-    K_new, R_new, baseline), with H_k the homography from view k's pixels to the rectified
-    image, K_new the rectified intrinsics and R_new its camera-to-world rotation; or None when
-    the views do not form a stereo pair (axes apart, baseline along the view, view 1 not to
-    the right of view 0 or above / below it rather than beside it)."""
+def side_by_side(T0, T1):
+    """Whether view 1 (cam_to_world T1) is view 0's right-hand stereo partner: optical axes
+    within MAX_AXIS_DEG, the baseline sideways (at most MAX_FORWARD of it along the view), and
+    view 1 to the right of view 0 rather than above or below it."""
     z0, z1 = T0[:3, 2], T1[:3, 2]
-    if _rot_between_deg(z0, z1) > MAX_AXIS_DEG:
-        return None
     b = T1[:3, 3] - T0[:3, 3]
     B = float(np.linalg.norm(b))
-    if B <= 0:
-        return None
+    if B <= 0 or _rot_between_deg(z0, z1) > MAX_AXIS_DEG:
+        return False
+    z = (z0 + z1) / np.linalg.norm(z0 + z1)
+    off = T0[:3, :3].T @ b                                  # the baseline in camera 0
+    return abs(np.dot(b / B, z)) <= MAX_FORWARD and off[0] > 0 and abs(off[1]) <= off[0]
+
+
+def rectification(K0, K1, T0, T1):
+    """Rectifying a side-by-side pair (view 0 left, view 1 right): (H0, H1, K_new, R_new,
+    baseline), with H_k the homography from view k's pixels to the rectified image, K_new the
+    rectified intrinsics and R_new its camera-to-world rotation (x along the baseline, z the
+    mean optical axis made perpendicular to it)."""
+    b = T1[:3, 3] - T0[:3, 3]
+    B = float(np.linalg.norm(b))
     x = b / B
-    z = z0 + z1
-    z = z / np.linalg.norm(z)
-    if abs(np.dot(x, z)) > MAX_FORWARD:
-        return None
-    # view 1 must lie to the right of view 0, more beside it than above or below
-    off = T0[:3, :3].T @ b
-    if off[0] <= 0 or abs(off[1]) > off[0]:
-        return None
+    z = T0[:3, 2] + T1[:3, 2]
     z = z - np.dot(z, x) * x
     z /= np.linalg.norm(z)
     R_new = np.stack([x, np.cross(z, x), z], 1)             # columns: rectified axes in the world
-    f = 0.5 * (K0[0, 0] + K1[0, 0] + K0[1, 1] + K1[1, 1]) / 2
+    f = np.mean([K0[0, 0], K1[0, 0], K0[1, 1], K1[1, 1]])
     K_new = np.array([[f, 0, 0.5 * (K0[0, 2] + K1[0, 2])], [0, f, 0.5 * (K0[1, 2] + K1[1, 2])], [0, 0, 1.0]])
     H0 = K_new @ R_new.T @ T0[:3, :3] @ np.linalg.inv(K0)
     H1 = K_new @ R_new.T @ T1[:3, :3] @ np.linalg.inv(K1)
@@ -72,10 +73,9 @@ def pair_depth(grey0, grey1, scale, K0, K1, T0, T1, shape, z_min=None):
     S = np.diag([scale, scale, 1.0])
     S[:2, 2] = 0.5 * scale - 0.5                            # pixel centres, as cv2.resize maps them
     hk, wk = grey0.shape[:2]
-    rect = rectification(S @ K0, S @ K1, T0, T1, (wk, hk))
-    if rect is None:
+    if not side_by_side(T0, T1):
         return None
-    H0, H1, K_new, R_new, B = rect
+    H0, H1, K_new, R_new, B = rectification(S @ K0, S @ K1, T0, T1)
     r0, r1 = (cv2.warpPerspective(g, H, (wk, hk), flags=cv2.INTER_LINEAR) for g, H in ((grey0, H0), (grey1, H1)))
     f = K_new[0, 0]
     z_min = MIN_DEPTH_BASELINES * B if z_min is None or not z_min > 0 else z_min

@@ -26,9 +26,8 @@ def test_only_side_by_side_pairs_are_stereo():
     kinds = {}
     for i in range(12):
         s = ev.heldout_scene(i)
-        K, T = s["K"], s["cam_to_world"]
-        left_right = stereo.rectification(K[0], K[1], T[0], T[1], (320, 240)) is not None
-        right_left = stereo.rectification(K[1], K[0], T[1], T[0], (320, 240)) is not None
+        T = s["cam_to_world"]
+        left_right, right_left = stereo.side_by_side(T[0], T[1]), stereo.side_by_side(T[1], T[0])
         kinds.setdefault(s["rig"], set()).add((left_right, right_left))
     # the synthetic stereo rigs put view 1 on view 0's right; head + wrist, ring and moving
     # wrist pairs look at the scene from different directions and are refused both ways
@@ -38,15 +37,14 @@ def test_only_side_by_side_pairs_are_stereo():
 
 
 def test_a_forward_baseline_or_a_vertical_one_is_not_stereo():
-    K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
     T0 = np.eye(4)
     T1 = np.eye(4)
     T1[:3, 3] = [0.02, 0, 0.1]                    # mostly along the view: epipole in the image
-    assert stereo.rectification(K, K, T0, T1, (320, 240)) is None
+    assert not stereo.side_by_side(T0, T1)
     T1[:3, 3] = [0.02, 0.1, 0]                    # above / below rather than beside
-    assert stereo.rectification(K, K, T0, T1, (320, 240)) is None
+    assert not stereo.side_by_side(T0, T1)
     T1[:3, 3] = [0.1, 0.02, 0.01]
-    assert stereo.rectification(K, K, T0, T1, (320, 240)) is not None
+    assert stereo.side_by_side(T0, T1) and not stereo.side_by_side(T1, T0)
 
 
 @pytest.mark.parametrize("i", [0, 5, 13])
