@@ -156,24 +156,26 @@ def _bilinear(img, x, y):
 
 
 def _plane_normals(X, R):
-    """(M,N,3) surface orientations to try at camera-frame points X (M,3), all facing the
-    camera: the ray itself, tilts of 30/55/75 degrees around it, and the world axes (rooms and
-    furniture are mostly axis-aligned; R is the camera-to-world rotation)."""
+    """Surface orientations to try at camera-frame points X (M,3), all facing the camera, in
+    the three stages `photo_consistent` tries them: (M,1,3) the ray itself, (M,3,3) the world
+    axes (rooms and furniture are mostly axis-aligned; R is the camera-to-world rotation) and
+    (M,28,3) tilts of 30/55/75 degrees around the ray."""
     m = len(X)
     ray = X / np.linalg.norm(X, axis=1, keepdims=True)
     a = np.where(np.abs(ray[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
     e1 = np.cross(ray, a)
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(ray, e1)
-    out = [-ray]
+    tilts = []
     for tilt, n_az in ((30, 8), (55, 8), (75, 12)):
         t = np.radians(tilt)
         for az in np.linspace(0, 2 * np.pi, n_az, endpoint=False):
-            out.append(-np.cos(t) * ray + np.sin(t) * (np.cos(az) * e1 + np.sin(az) * e2))
+            tilts.append(-np.cos(t) * ray + np.sin(t) * (np.cos(az) * e1 + np.sin(az) * e2))
+    axes = []
     for axis in R:                                  # rows of R: world axes in camera coordinates
         n = np.broadcast_to(axis, (m, 3))
-        out.append(np.where((n * ray).sum(1, keepdims=True) < 0, n, -n))
-    return np.stack(out, 1)
+        axes.append(np.where((n * ray).sum(1, keepdims=True) < 0, n, -n))
+    return -ray[:, None], np.stack(axes, 1), np.stack(tilts, 1)
 
 
 def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
@@ -200,7 +202,6 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     pi = _bilinear(grey_i, x, y)                                            # (M,P)
     a = pi - pi.mean(1, keepdims=True)
     na = np.sqrt((a * a).sum(1))
-    normals = _plane_normals(X, T_i[:3, :3])                                # (M,N,3)
     # Through the plane n.Y = d, the pixel (x, y) maps to K_j (R ray + t (n.ray) / d) with
     # ray = K_i^-1 (x, y, 1): the part H (x, y, 1), H = K_j R K_i^-1, is the same for every
     # orientation, and only the scalar (n.ray) / d = g.(x, y, 1), g = K_i^-T n / d, varies
@@ -210,8 +211,7 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     todo = np.arange(m)
     # fronto-parallel first, then the world axes (table tops, floors, walls), then the tilts:
     # a patch that passes one stage is done, so the order changes the cost, not the decision
-    n_tilt = normals.shape[1] - 4
-    for n in (normals[:, :1], normals[:, 1 + n_tilt:], normals[:, 1:1 + n_tilt]):
+    for n in _plane_normals(X, T_i[:3, :3]):                                # (M,N,3) a stage
         if len(todo) == 0:
             break
         n, Xs = n[todo], X[todo]
