@@ -286,6 +286,7 @@ def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, min_neighbours=4):
         return np.full((h, w), np.nan, np.float32)
     x, y, zi = x[ok], y[ok], zi[ok]
     f_ratio = np.float32(np.sqrt(abs(np.linalg.det(K_i[:2, :2]) / np.linalg.det(K_j[:2, :2]))))
+    # (a pixel up to 1.25 wide stays one: the gap closing below covers what it leaves)
     size = np.clip(np.ceil(f_ratio * z[ok] / zi - 0.25), 1, m).astype(np.int64)
     out = np.full(h * w, np.inf, np.float32)
     counts = np.bincount(size, minlength=m + 1)             # (not np.unique: a sort, 10 ms at VGA)
