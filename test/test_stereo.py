@@ -61,7 +61,8 @@ def test_pair_depth_is_metric_on_rectified_pairs(i):
 
 def _toed_in_pair(seed=3):
     """A stereo head whose cameras are not rectified: different intrinsics, the right camera
-    turned 4 degrees inward and rolled 2 degrees."""
+    turned about 3 degrees inward (toward a point 7 cm left of straight ahead, 1.24 m away)
+    and rolled 2 degrees."""
     rng = np.random.default_rng(seed)
     scene = sample_scene(rng, "tabletop")
     K0 = np.array([[260.0, 0, 158], [0, 262, 121], [0, 0, 1]])
