@@ -272,8 +272,8 @@ def stereo_pairs(images, K, T, views, evidence, cache):
     """{view: depth (H,W), NaN where unmatched} for the views in `views` (posed, without
     depth) that form a stereo pair with another of them: the left view's depth by semi-global
     matching (`magp_ros.stereo.pair_depth`, searched from a little nearer than its nearest
-    triangulated sample) and scaled to its triangulated features where at least
-    STEREO_SCALE_SAMPLES lie on it, the right view's that depth carried over
+    triangulated sample to twice its farthest) and scaled to its triangulated features where
+    at least STEREO_SCALE_SAMPLES lie on it, the right view's that depth carried over
     (`transfer_depth`)."""
     from magp_ros import stereo
     from magp_ros import triangulate as tri
@@ -292,7 +292,8 @@ def stereo_pairs(images, K, T, views, evidence, cache):
             uv, z = evidence.get(a, (np.zeros((0, 2)), np.zeros(0)))
             z_min = float(np.quantile(z, 0.01)) / 1.5 if len(z) >= tri.MIN_POINTS else None
             shape = images[a].shape[:2]
-            d = stereo.pair_depth(ga.astype(np.uint8), gb.astype(np.uint8), fa, K[a], K[b], T[a], T[b], shape, z_min)
+            z_max = float(np.quantile(z, 0.99)) * stereo.MAX_DEPTH_SAMPLES if len(z) >= tri.MIN_POINTS else None
+            d = stereo.pair_depth(ga.astype(np.uint8), gb.astype(np.uint8), fa, K[a], K[b], T[a], T[b], shape, z_min, z_max)
             if d is None or not np.isfinite(d).any():
                 continue
             # sub-pixel disparities are biased by a scene-dependent 0.3-0.8 %; the triangulated

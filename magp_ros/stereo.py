@@ -25,6 +25,7 @@ MAX_FORWARD = 0.3       # and the baseline's component along the viewing directi
 WORK_SIDE = 400         # matched on the images downscaled to this long side
 MIN_DEPTH_BASELINES = 2.0  # without samples, disparities cover depths from this many baselines
 BLOCK = 5
+MAX_DEPTH_SAMPLES = 2.0  # disparities for depths beyond this many times the farthest sample are dropped
 
 
 def _rot_between_deg(a, b):
@@ -64,11 +65,11 @@ def rectification(K0, K1, T0, T1):
     return H0, H1, K_new, R_new, B
 
 
-def pair_depth(grey0, grey1, scale, K0, K1, T0, T1, shape, z_min=None):
+def pair_depth(grey0, grey1, scale, K0, K1, T0, T1, shape, z_min=None, z_max=None):
     """Depth (H,W) = `shape` float32 of view 0 (NaN where unmatched) when view 1 is its
     right-hand stereo partner, else None. grey0, grey1: the grey images downscaled by `scale`
     (`triangulate.grey_image`); K0, K1 at the input resolution. `z_min`: the nearest depth to
-    search (None: a few baselines)."""
+    search (None: a few baselines); `z_max`: depths beyond it are dropped (None: none)."""
     h, w = shape
     S = np.diag([scale, scale, 1.0])
     S[:2, 2] = 0.5 * scale - 0.5                            # pixel centres, as cv2.resize maps them
@@ -86,8 +87,14 @@ def pair_depth(grey0, grey1, scale, K0, K1, T0, T1, shape, z_min=None):
                                  P1=8 * BLOCK * BLOCK, P2=32 * BLOCK * BLOCK, disp12MaxDiff=1,
                                  uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
                                  mode=cv2.STEREO_SGBM_MODE_SGBM)
-    disp = sgbm.compute(r0, r1).astype(np.float32) / 16.0
+    # SGBM leaves the left border unmatched as wide as the disparity range; padded by that much,
+    # the pixels there whose match lies inside the right image are matched too
+    p0, p1 = (cv2.copyMakeBorder(r, 0, 0, num, 0, cv2.BORDER_REPLICATE) for r in (r0, r1))
+    disp = sgbm.compute(p0, p1)[:, num:].astype(np.float32) / 16.0
+    disp[disp > np.arange(wk, dtype=np.float32)[None] - BLOCK] = np.nan
     disp[disp <= 0.5] = np.nan
+    if z_max is not None and z_max > 0:
+        disp[disp < f * B / z_max] = np.nan         # far beyond everything triangulated: a mismatch
     # back to view 0's own pixels: each samples the disparity of the rectified pixel it maps
     # to (nearest: no blending across depth edges)
     d0 = cv2.warpPerspective(disp, H0 @ S, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
