@@ -87,11 +87,10 @@ def pair_depth(grey0, grey1, scale, K0, K1, T0, T1, shape, z_min=None, z_max=Non
                                  P1=8 * BLOCK * BLOCK, P2=32 * BLOCK * BLOCK, disp12MaxDiff=1,
                                  uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
                                  mode=cv2.STEREO_SGBM_MODE_SGBM)
-    # SGBM leaves the left border unmatched as wide as the disparity range; padded by that much,
-    # the pixels there whose match lies inside the right image are matched too
-    p0, p1 = (cv2.copyMakeBorder(r, 0, 0, num, 0, cv2.BORDER_REPLICATE) for r in (r0, r1))
-    disp = sgbm.compute(p0, p1)[:, num:].astype(np.float32) / 16.0
-    disp[disp > np.arange(wk, dtype=np.float32)[None] - BLOCK] = np.nan
+    # (SGBM leaves the left border unmatched as wide as the disparity range. Padding the pair by
+    # that much matched part of it, but its sparse false far matches there were spread over
+    # the border's holes by the hole fill: held-out stereo AbsRel 0.047 -> 0.065)
+    disp = sgbm.compute(r0, r1).astype(np.float32) / 16.0
     disp[disp <= 0.5] = np.nan
     if z_max is not None and z_max > 0:
         disp[disp < f * B / z_max] = np.nan         # far beyond everything triangulated: a mismatch
