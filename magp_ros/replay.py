@@ -920,8 +920,10 @@ def _top_view(points, colours, Ts, size, z_up=True):
 # Replay
 # =============================================================================================
 
-class _Interrupted(Exception):
-    pass
+class _Interrupted(BaseException):
+    """SIGTERM, raised in the main thread wherever it is: a BaseException like
+    KeyboardInterrupt, so that no `except Exception` on the way (a set that fails is skipped
+    and counted) takes it for a bad set and carries on."""
 
 
 def _on_sigterm(signum, frame):

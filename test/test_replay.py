@@ -125,6 +125,31 @@ def test_sqlite3_rgb_only_three_cameras(tmp_path, capsys):
     assert report['sets_evaluated'] == 2
 
 
+def test_sigterm_while_a_message_is_decoded_interrupts_the_run(tmp_path, capsys, monkeypatch):
+    """A SIGTERM stops the run (exit 130, the output removed) wherever it lands: also inside
+    the decoding of a message, where a failure is counted as a bad message and the run goes
+    on (the signal's exception used to be taken for one)."""
+    import os
+    import signal
+
+    calls = []
+    deserialize = replay.BagInput.deserialize
+
+    def terminated_in_the_30th(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 30:
+            os.kill(os.getpid(), signal.SIGTERM)      # handled here, in the main thread
+        return deserialize(self, *a, **k)
+
+    monkeypatch.setattr(replay.BagInput, 'deserialize', terminated_in_the_30th)
+    out = tmp_path / 'out'
+    status, _, err = run(capsys, ROOM, '-o', out, '--jobs', 1)
+    assert status == 130, err
+    assert 'interrupted' in err
+    assert not out.exists() and not (tmp_path / 'out.incomplete').exists()
+    assert len(calls) == 30
+
+
 def test_room_bag_matches_the_model_card(tmp_path, capsys):
     """The RGB-only room bag's figures are the model card's. Its third camera has no pose: it
     is posed by matching and triangulated against the two posed cameras' triangulated depth
