@@ -221,6 +221,12 @@ def depth_to_model(d, w, h):
     return out
 
 
+def _pixels(uv, shape):
+    """(rows, cols) of the pixels nearest the points uv (M,2), clipped to an image of `shape`."""
+    h, w = shape
+    return np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
+
+
 def rig_depth(images, K, T, D, cache=None):
     """{view: (depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
     that have K and a pose but no depth, when another view is posed: every pixel of the posed
@@ -247,7 +253,7 @@ def rig_depth(images, K, T, D, cache=None):
         d = tri.carried_depth(K, T, D, i, (h, w))
         d = np.full((h, w), np.nan, np.float32) if d is None else d
         # triangulated samples where no depth view's measurement landed
-        r, c = np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
+        r, c = _pixels(uv, (h, w))
         free = np.isnan(d[r, c])
         d[r[free], c[free]] = z[free]
         if i in dense:
@@ -290,16 +296,17 @@ def stereo_pairs(images, K, T, views, evidence, cache):
                     greys[k] = g.astype(np.float32), f
             (ga, fa), (gb, _) = greys[a], greys[b]
             uv, z = evidence.get(a, (np.zeros((0, 2)), np.zeros(0)))
-            z_min = float(np.quantile(z, 0.01)) / 1.5 if len(z) >= tri.MIN_POINTS else None
+            z_min = z_max = None
+            if len(z) >= tri.MIN_POINTS:
+                z_min = float(np.quantile(z, 0.01)) / 1.5
+                z_max = float(np.quantile(z, 0.99)) * stereo.MAX_DEPTH_SAMPLES
             shape = images[a].shape[:2]
-            z_max = float(np.quantile(z, 0.99)) * stereo.MAX_DEPTH_SAMPLES if len(z) >= tri.MIN_POINTS else None
             d = stereo.pair_depth(ga.astype(np.uint8), gb.astype(np.uint8), fa, K[a], K[b], T[a], T[b], shape, z_min, z_max)
             if d is None or not np.isfinite(d).any():
                 continue
             # sub-pixel disparities are biased by a scene-dependent 0.3-0.8 %; the triangulated
             # features (sub-pixel keypoints, photometrically checked) are not, and set the scale
-            r = np.clip(np.round(uv[:, 1]).astype(int), 0, shape[0] - 1)
-            c = np.clip(np.round(uv[:, 0]).astype(int), 0, shape[1] - 1)
+            r, c = _pixels(uv, shape)
             at = np.isfinite(d[r, c])
             if at.sum() >= STEREO_SCALE_SAMPLES:
                 d *= np.float32(np.median(z[at] / d[r[at], c[at]]))

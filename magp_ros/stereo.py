@@ -8,7 +8,8 @@ given poses, every textured pixel is matched along its row. Depth is then f B / 
 (B the baseline), so it scales exactly with the given translations, as everything in the
 Reconstructor must.
 
-On magp_eval's stereo pairs, OpenCV's StereoSGBM gives depth at about two thirds of the
+The pair is matched on the grey images feature matching uses (`triangulate.grey_image`,
+downscaled to 400 px on the long side). On magp_eval's stereo pairs, OpenCV's StereoSGBM gives depth at about two thirds of the
 pixels with AbsRel 0.027, where the network completing triangulated samples got 0.061 on the
 same pixels. Wide baselines (head + wrist) fail its fronto-parallel windows, so pairs are only
 taken when their optical axes are nearly parallel and the baseline mostly sideways.
@@ -22,7 +23,6 @@ import numpy as np
 
 MAX_AXIS_DEG = 15.0     # optical axes of a stereo pair within this angle
 MAX_FORWARD = 0.3       # and the baseline's component along the viewing direction at most this share
-WORK_SIDE = 400         # matched on the images downscaled to this long side
 MIN_DEPTH_BASELINES = 2.0  # without samples, disparities cover depths from this many baselines
 BLOCK = 5
 MAX_DEPTH_SAMPLES = 2.0  # disparities for depths beyond this many times the farthest sample are dropped
