@@ -48,6 +48,13 @@ ground truth) or the given depth (and ground truth) scaled by alpha in {0.9, 1, 
 exact metric equivariance the relative metrics are identical and Abs scales by alpha. The
 deviation of the output from alpha times the alpha = 1 output is printed as well.
 
+Rigs of 3 views with partly given inputs (on --rig-n scenes of 3 views, held-out indices
+RIG_INDEX_BASE + i): what robots run, and what the four settings above (every view alike) never
+exercise: a depth head camera with two RGB cameras, all posed; two posed RGB cameras and one
+added without calibration; a posed depth head camera with two unposed RGB cameras. Depth is
+scored on the views given no depth (the ones whose depth the rig has to supply), poses on the
+views given no camera.
+
 Output: markdown tables on stdout and in --out, the same figures (and per-scene records) as
 JSON in --json. Targets of issue 3 are checked and marked PASS / FAIL next to the figure.
 """
@@ -67,6 +74,7 @@ MEDIAN_SEED_BASE = 2 ** 33    # training-like scenes for the median-depth baseli
 KINDS = ("tabletop", "bin", "shelf", "room")
 DEPTH_MODES = ("realistic", "sparse", "dense")
 MSEA_ALPHAS = (0.9, 1.0, 1.1, 2.0)
+RIG_INDEX_BASE = 3_000_000    # 3-view rig scenes: held-out scene indices RIG_INDEX_BASE + i
 
 
 # --------------------------------------------------------------------------- metrics
@@ -430,6 +438,59 @@ def evaluate_scene(rec, i, sample, med_depth, msea=True):
     return rec_out
 
 
+def rig_settings():
+    """(name, camera given per view, depth given per view) of the 3-view partly given rigs."""
+    return [("RGB-D head + 2 posed RGB", (True, True, True), (True, False, False)),
+            ("2 posed RGB + 1 unposed RGB", (True, True, False), (False, False, False)),
+            ("RGB-D head + 2 unposed RGB", (True, False, False), (True, False, False))]
+
+
+def rig_scene_record(out, sample, cams, deps):
+    """Metrics of one partly given rig: depth on the views given no depth, depth and pose error
+    of the views given no camera. View 0 is always posed, so the output's world frame is the
+    given (gt) one."""
+    gt = sample["depth"].astype(np.float64)
+    V = gt.shape[0]
+    no_depth = [v for v in range(V) if not deps[v]]
+    unposed = [v for v in range(V) if not cams[v]]
+    r = {"depth_no_input": depth_metrics(out["depth"][no_depth], gt[no_depth])}
+    if unposed:
+        r["depth_unposed"] = depth_metrics(out["depth"][unposed], gt[unposed])
+        r["rot_err_deg"] = [relative_pose_errors(out["cam_to_world"], sample["cam_to_world"], 0, j)[0] for j in unposed]
+    return r
+
+
+def evaluate_rig_scene(rec, i, sample):
+    """Every partly given rig setting on 3-view held-out scene RIG_INDEX_BASE + i -> record.
+    The depth camera is a 'realistic' sensor (holes, range, noise), as in `sensor_depths`."""
+    seed = HELDOUT_SEED_BASE + RIG_INDEX_BASE + i
+    sensor = sensor_depths(sample, seed)["realistic"]
+    V = sample["rgb"].shape[0]
+    r = {"seed": seed, "kind": sample["kind"], "rig": sample["rig"], "settings": {}}
+    for name, cams, deps in rig_settings():
+        out = rec(list(sample["rgb"]),
+                  K=[sample["K"][v] if cams[v] else None for v in range(V)],
+                  cam_to_world=[sample["cam_to_world"][v] if cams[v] else None for v in range(V)],
+                  depth=[sensor[v] if deps[v] else None for v in range(V)])
+        r["settings"][name] = rig_scene_record(out, sample, cams, deps)
+    return r
+
+
+def summarise_rigs(records):
+    """Rig scene records -> {setting: summary} (means over scenes; rotation over unposed views)."""
+    S = {}
+    for name, _, _ in rig_settings():
+        rs = [r["settings"][name] for r in records]
+        s = {"scenes": len(rs), "depth_no_input": _avg_metrics([r["depth_no_input"] for r in rs])}
+        if "rot_err_deg" in rs[0]:
+            rots = [e for r in rs for e in r["rot_err_deg"]]
+            s["depth_unposed"] = _avg_metrics([r["depth_unposed"] for r in rs])
+            s["rot_err_deg_median"] = _median(rots)
+            s["rot_err_frac_le5"] = _mean([float(e <= 5) for e in rots])
+        S[name] = s
+    return S
+
+
 # --------------------------------------------------------------------------- summary
 
 def _mean(xs):
@@ -626,6 +687,19 @@ def markdown(S, meta):
               "|---|---|" + "---|" * len(names)]
         for kind, s in S["per_kind"].items():
             L.append(f"| {kind} | {s['scenes']} | " + " | ".join(_f(s[n]) for n in names) + " |")
+    rigs = S.get("rigs")
+    if rigs:
+        n = next(iter(rigs.values()))["scenes"]
+        L += ["", f"## Rigs of 3 views, partly given inputs ({n} scenes, held-out indices {RIG_INDEX_BASE}+i; depth camera 'realistic')", "",
+              "| | views given no depth: Abs (m) | AbsRel | δ<1.03 | δ<1.25 | views given no camera: δ<1.25 | rot err median (deg) | ≤5° |",
+              "|---|---|---|---|---|---|---|---|"]
+        for name, s in rigs.items():
+            m = s["depth_no_input"]
+            if "rot_err_deg_median" in s:
+                extra = (_f(s["depth_unposed"]["d1.25"]), _f(s["rot_err_deg_median"], 2), f"{_f(100 * s['rot_err_frac_le5'], 0)}%")
+            else:
+                extra = ("n/a (all posed)", "n/a", "n/a")
+            L.append(_row(name, m, extra))
     L += ["", "## Targets (issue 3)", "", "| target | value | threshold | result |", "|---|---|---|---|"]
     for t in S["targets"]:
         note = f" ({t['note']})" if t["note"] else ""
@@ -661,14 +735,22 @@ def run(args):
         records.append(evaluate_scene(rec, i, sample, med, msea=i < args.msea_n))
         if not args.quiet and ((i + 1) % 10 == 0 or i + 1 == args.n):
             print(f"[magp_eval] {i + 1}/{args.n} scenes, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
+    rig_records = []
+    for i in range(args.rig_n):
+        rig_records.append(evaluate_rig_scene(rec, i, heldout_scene(RIG_INDEX_BASE + i, 3, args.width, args.height)))
+        if not args.quiet and ((i + 1) % 10 == 0 or i + 1 == args.rig_n):
+            print(f"[magp_eval] rigs {i + 1}/{args.rig_n} scenes, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
     S = summarise(records)
+    if rig_records:
+        S["rigs"] = summarise_rigs(rig_records)
     meta = {"n": args.n, "views": args.views, "width": args.width, "height": args.height,
             "weights": args.weights or "shipped (magp_ros/weights/magp.safetensors)",
             "steps": rec.meta.get("steps", "?"), "median_depth": med, "median_samples": args.median_samples,
             "heldout_seed_base": HELDOUT_SEED_BASE, "median_seed_base": MEDIAN_SEED_BASE,
             "model_input": list(rec.model_size(args.width / args.height)), "msea_scenes": min(args.msea_n, args.n),
+            "rig_scenes": args.rig_n, "rig_index_base": RIG_INDEX_BASE,
             "wall_s": time.time() - t0}
-    return S, meta, records
+    return S, meta, records, rig_records
 
 
 def _probe_main(argv):
@@ -697,15 +779,19 @@ def main(argv=None):
     ap.add_argument("--median-samples", type=int, default=64, help="training-like scenes for the median-depth baseline")
     ap.add_argument("--msea-n", type=int, default=50,
                     help="run the MSEA ablation (6 extra forwards per scene) on the first this many scenes (default 50; 0: skip)")
+    ap.add_argument("--rig-n", type=int, default=40,
+                    help="3-view scenes for the partly given rigs (3 Reconstructor calls each; default 40; 0: skip)")
     ap.add_argument("--out", default="runs/eval/magp_eval.md", help="markdown report (default runs/eval/magp_eval.md)")
     ap.add_argument("--json", help="JSON report (default: --out with .json)")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     args = ap.parse_args(argv)
     if args.n < 1:
         ap.error("--n must be >= 1")
+    if args.rig_n < 0:
+        ap.error("--rig-n must be >= 0")
     if not 1 <= args.views <= 8:
         ap.error("--views must be 1..8")
-    S, meta, records = run(args)
+    S, meta, records, rig_records = run(args)
     md = markdown(S, meta)
     print(md)
     json_path = args.json or os.path.splitext(args.out)[0] + ".json"
@@ -715,7 +801,7 @@ def main(argv=None):
     with open(args.out, "w") as f:
         f.write(md)
     with open(json_path, "w") as f:
-        json.dump(_jsonable({"meta": meta, "summary": S, "scenes": records}), f, indent=1)
+        json.dump(_jsonable({"meta": meta, "summary": S, "scenes": records, "rig_scenes": rig_records}), f, indent=1)
     print(f"wrote {args.out} and {json_path}", file=sys.stderr)
     return 0
 

@@ -27,6 +27,10 @@ from magp_ros.fill import nn_fill
 
 MIN_INLIERS_DEPTH = 12   # 3D inliers; failures have <= 5
 MIN_INLIERS_IMAGE = 10   # epipolar inliers; even weakly supported estimates beat the network's
+PP_SIGMA = 0.03          # prior std of an unknown principal point's offset from the centre (of W, H)
+FY_FX_SIGMA = 0.02       # prior std of log(fy / fx) of unknown intrinsics
+PNP_THRESHOLD = 0.004    # PnP inlier reprojection error, of the image width (2.6 px at 640)
+PNP_REFINE_WIDEN = 2.0   # the second refinement takes the matches within this many thresholds
 RATIO = 0.85
 
 
@@ -151,6 +155,91 @@ def pose_from_depth(p0, p1, D0, D1, shapes, K0=None, K1=None, iters=200, maxpts=
     # X1 = R X0 + t maps camera 0 to camera 1
     return dict(R=R.T, t=-R.T @ t, metric=True, K0=K0, K1=K1, n_inl=int(inl.sum()),
                 reliable=int(inl.sum()) >= MIN_INLIERS_DEPTH)
+
+
+def _depth_at(D, p, max_px=2.0):
+    """Depth of D at pixels p (M,2): the pixel's own, or for sparse D (under 30 % valid) the
+    nearest measurement within max_px; NaN where none."""
+    valid = np.isfinite(D) & (D > 0)
+    if not valid.any():
+        return np.full(len(p), np.nan)
+    if valid.mean() >= 0.3:
+        return _sample(np.where(valid, D, np.nan), p)
+    filled, dist = nn_fill(D, valid)
+    return np.where(_sample(dist, p) <= max_px, _sample(filled, p), np.nan)
+
+
+def pose_from_points(p0, p1, D0, shapes, K0, K1=None, iters=300):
+    """Matched pixels p0, p1 (M,2) + metric depth of view 0 and its K -> dict or None: camera 1
+    by PnP on view 0's back-projected matches. Unknown K1: the focal length (on a grid) whose
+    projection explains the most matches, then pose, focal lengths and principal point refined
+    together. Points at several depths pin the intrinsics down, where the epipolar geometry of
+    two cameras looking at one spot does not. The translation is metric."""
+    from scipy.optimize import least_squares
+
+    d0 = _depth_at(D0, p0)
+    ok = np.isfinite(d0)
+    X, b = _backproject(p0[ok], d0[ok], K0), p1[ok].astype(np.float64)
+    if len(X) < 6:
+        return None
+    H1, W1 = shapes[1]
+    c1 = ((W1 - 1) / 2, (H1 - 1) / 2)
+    thr = max(1.0, PNP_THRESHOLD * W1)
+    Ks = [K1] if K1 is not None else [_K(f, c1) for f in np.exp(np.linspace(np.log(0.42 * W1), np.log(1.4 * W1), 21))]
+    best = None
+    for K in Ks:
+        try:
+            found, rvec, tvec, inl = cv2.solvePnPRansac(X, b, K, None, iterationsCount=iters, reprojectionError=thr,
+                                                        confidence=0.999, flags=cv2.SOLVEPNP_SQPNP)
+        except cv2.error:
+            continue
+        if found and inl is not None and (best is None or len(inl) > len(best[3])):
+            best = (K, rvec, tvec, inl.ravel())
+    if best is None or len(best[3]) < 6:
+        return None
+    K, rvec, tvec, inl = best
+
+    def err(x, K):
+        proj, _ = cv2.projectPoints(X, x[:3], x[3:6], K, None)
+        return np.linalg.norm(proj.reshape(-1, 2) - b, axis=1)
+
+    if K1 is None:
+        # the principal point (up to 5 % of the image off centre) and fy/fx are free with a
+        # weak prior: a principal point held at the centre turns into rotation error (5 % of
+        # the width at f = 0.8 W: 3.6 deg). Refined on the RANSAC inliers, then once more on
+        # the matches within PNP_REFINE_WIDEN thresholds of that fit.
+        def K_of(x):
+            return np.array([[np.exp(x[6]), 0, c1[0] + x[8] * W1], [0, np.exp(x[6] + x[7]), c1[1] + x[9] * H1], [0, 0, 1.0]])
+
+        x = np.r_[rvec.ravel(), tvec.ravel(), np.log(K[0, 0]), 0.0, 0.0, 0.0]
+        sel = np.zeros(len(X), bool)
+        sel[inl] = True
+        for _ in range(2):
+            if sel.sum() < 6:
+                break
+            Xi, bi = X[sel], b[sel]
+
+            def res(x):
+                proj, _ = cv2.projectPoints(Xi, x[:3], x[3:6], K_of(x), None)
+                prior = np.r_[x[7] / FY_FX_SIGMA, x[8] / PP_SIGMA, x[9] / PP_SIGMA]
+                return np.r_[(proj.reshape(-1, 2) - bi).ravel() / thr, prior]
+
+            x = least_squares(res, x, loss='soft_l1', max_nfev=100).x
+            sel = err(x, K_of(x)) < PNP_REFINE_WIDEN * thr
+        K = K_of(x)
+    else:
+        rvec, tvec = cv2.solvePnPRefineLM(X[inl], b[inl], K, None, rvec, tvec)
+        x = np.r_[np.ravel(rvec), np.ravel(tvec)]
+    n_inl = int((err(x, K) < thr).sum())
+    R = cv2.Rodrigues(x[:3].reshape(3, 1))[0]
+    # x1 = R X0 + t maps camera 0 to camera 1
+    return dict(R=R.T, t=-R.T @ x[3:6], metric=True, K0=K0, K1=K, n_inl=n_inl,
+                reliable=n_inl >= MIN_INLIERS_DEPTH)
+
+
+def _swapped(r):
+    """An estimate of camera 0 in camera 1's frame -> camera 1 in camera 0's."""
+    return dict(r, R=r["R"].T, t=-r["R"].T @ r["t"], K0=r["K1"], K1=r["K0"])
 
 
 # --------------------------------------------------------------------------- images only
@@ -334,5 +423,13 @@ def relative_pose(rgb0, rgb1, depth0=None, depth1=None, K0=None, K1=None, feats=
         out = pose_from_depth(p0, p1, D0, D1, shapes, K0, K1)
         if out is not None:
             return out
+    elif depth0 is not None and K0 is not None:
+        out = pose_from_points(p0, p1, np.asarray(depth0, np.float32), shapes, K0, K1)
+        if out is not None and out["reliable"]:
+            return out
+    elif depth1 is not None and K1 is not None:
+        out = pose_from_points(p1, p0, np.asarray(depth1, np.float32), shapes[::-1], K1, K0)
+        if out is not None and out["reliable"]:
+            return _swapped(out)
     greys = [triangulate.grey_image(x, None)[0] for x in (rgb0, rgb1)]
     return pose_from_images(p0, p1, shapes, greys, K0, K1)

@@ -92,6 +92,25 @@ def test_relative_pose_errors_known_answers():
     assert ev.rotation_angle_deg(_rot_y(-170.0)[:3, :3]) == pytest.approx(170.0)
 
 
+def test_rig_record_scores_only_the_views_the_rig_has_to_supply():
+    """The partly given rigs: depth is scored on the views given no depth, poses on the views
+    given no camera; the depth camera's own view (output = its input) must not dilute them."""
+    s = sample_views(5, 3, 32, 24, "tabletop")
+    gt = s["depth"].astype(np.float32)
+    out = {"depth": np.stack([gt[0], 1.5 * gt[1], gt[2]]), "cam_to_world": s["cam_to_world"].copy()}
+    out["cam_to_world"][2] = out["cam_to_world"][2] @ _rot_y(7.0)
+    r = ev.rig_scene_record(out, s, cams=(True, True, False), deps=(True, False, False))
+    # views 1 (50 % too far) and 2 (exact) pooled: half the pixels within 25 %
+    assert r["depth_no_input"]["d1.25"] == pytest.approx(0.5)
+    assert r["depth_unposed"]["d1.25"] == pytest.approx(1.0)
+    assert r["rot_err_deg"] == [pytest.approx(7.0, abs=1e-6)]
+    S = ev.summarise_rigs([{"settings": {n: r for n, _, _ in ev.rig_settings()}}])
+    name = ev.rig_settings()[1][0]
+    assert S[name]["rot_err_deg_median"] == pytest.approx(7.0, abs=1e-6) and S[name]["rot_err_frac_le5"] == 0.0
+    all_posed = ev.rig_scene_record(out, s, cams=(True, True, True), deps=(True, False, False))
+    assert "rot_err_deg" not in all_posed
+
+
 def test_covisibility_and_cross_view_consistency():
     s = sample_views(ev.HELDOUT_SEED_BASE + 5, 2, 96, 72, "tabletop")
     src, dst = ev.covisible(s["depth"], s["K"], s["cam_to_world"], 0, 1)
@@ -216,7 +235,7 @@ def test_heldout_seeds_are_disjoint_from_training(monkeypatch):
 def test_magp_eval_runs_end_to_end_and_writes_json(magp_executable, ros_env, tmp_path):
     md = tmp_path / "report.md"
     proc = subprocess.run([magp_executable("magp_eval"), "--n", "2", "--threads", "1", "--median-samples", "2", "--msea-n", "1",
-                           "--out", str(md)], env=ros_env, capture_output=True, text=True, timeout=240)
+                           "--rig-n", "1", "--out", str(md)], env=ros_env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads((tmp_path / "report.json").read_text())
     S = report["summary"]
@@ -235,9 +254,14 @@ def test_magp_eval_runs_end_to_end_and_writes_json(magp_executable, ros_env, tmp
         rels = [S["msea"][key][str(a)]["depth"]["absrel"] for a in ev.MSEA_ALPHAS]
         assert np.ptp(rels) <= 0.005 * max(rels)
     assert all(t["pass"] in (True, False) for t in S["targets"]) and len(S["targets"]) >= 8
+    # the partly given 3-view rigs: one scene, every setting scored
+    assert set(S["rigs"]) == {n for n, _, _ in ev.rig_settings()} and len(report["rig_scenes"]) == 1
+    for name, s in S["rigs"].items():
+        assert 0 <= s["depth_no_input"]["d1.25"] <= 1, name
+    assert S["rigs"]["RGB-D head + 2 unposed RGB"]["rot_err_deg_median"] is not None
     text = md.read_text()
     assert text.strip() in proc.stdout                          # the same tables on stdout
-    for heading in ("## Depth (metric, all pixels)", "## Points", "## MSEA ablation", "## Targets (issue 3)"):
+    for heading in ("## Depth (metric, all pixels)", "## Points", "## MSEA ablation", "## Rigs of 3 views", "## Targets (issue 3)"):
         assert heading in text
     assert "PASS" in text or "FAIL" in text
 

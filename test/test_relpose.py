@@ -45,6 +45,37 @@ def test_with_K_and_images_only_rotation_and_direction():
     np.testing.assert_array_equal(r["K1"], s["K"][1])                    # given K is kept
 
 
+def test_depth_in_one_view_poses_the_other_by_pnp_with_its_focal_unknown():
+    """A posed RGB-D camera and an RGB camera added without calibration: the RGB camera's pose
+    and focal length come from its matches to the depth camera's back-projected points (PnP).
+    Two cameras looking at one spot leave the focal length unobservable from the epipolar
+    geometry, which is what the images-only path had to use."""
+    rot, trans, focal, rot_img = [], [], [], []
+    for i in (3, 7, 9, 12, 16, 20, 25, 28):
+        s = ev.heldout_scene(i)
+        R, t = _gt(s)
+        D = _depths(s, i)
+        r = relpose.relative_pose(s["rgb"][0], s["rgb"][1], D[0], None, K0=s["K"][0])
+        assert r is not None and r["reliable"] and r["metric"], (i, r)
+        np.testing.assert_array_equal(r["K0"], s["K"][0])                # given K is kept
+        rot.append(ev.rotation_angle_deg(r["R"].T @ R))
+        trans.append(np.linalg.norm(r["t"] - t) / np.linalg.norm(t))    # metres, from the depth
+        focal.append(abs(r["K1"][0, 0] / s["K"][1][0, 0] - 1))
+        f = relpose.features(s["rgb"][0]), relpose.features(s["rgb"][1])
+        m = relpose.match(f[0][1], f[1][1])
+        greys = [relpose.triangulate.grey_image(x, None)[0] for x in s["rgb"][:2]]
+        img = relpose.pose_from_images(f[0][0][m[:, 0]], f[1][0][m[:, 1]], (s["rgb"][0].shape[:2],) * 2, greys, s["K"][0])
+        rot_img.append(ev.rotation_angle_deg(img["R"].T @ R) if img else 180.0)
+        # the depth in view 1 instead: the same estimate, from the other side
+        r1 = relpose.relative_pose(s["rgb"][0], s["rgb"][1], None, D[1], K1=s["K"][1])
+        assert r1["metric"] and ev.rotation_angle_deg(r1["R"].T @ R) < max(5.0, 2 * rot[-1]), i
+    # measured: median 0.2 deg (max 4.2; the images path 2.7), translation 1.7 %, focal 0.6 %
+    assert np.median(rot) < 1.0 and max(rot) < 8.0, rot
+    assert np.median(rot) < 0.5 * np.median(rot_img), (rot, rot_img)
+    assert np.median(trans) < 0.05, trans
+    assert np.median(focal) < 0.03, focal
+
+
 def test_metric_translation_scales_with_the_depth():
     s = ev.heldout_scene(9)
     D = _depths(s, 9)
@@ -52,6 +83,11 @@ def test_metric_translation_scales_with_the_depth():
     b = relpose.relative_pose(s["rgb"][0], s["rgb"][1], D[0] * 3, D[1] * 3)
     np.testing.assert_allclose(b["R"], a["R"], atol=1e-9)
     np.testing.assert_allclose(b["t"], 3 * a["t"], rtol=1e-6)
+    a = relpose.relative_pose(s["rgb"][0], s["rgb"][1], D[0], None, K0=s["K"][0])      # PnP
+    b = relpose.relative_pose(s["rgb"][0], s["rgb"][1], D[0] * 3, None, K0=s["K"][0])
+    assert a["metric"] and b["metric"]
+    np.testing.assert_allclose(b["R"], a["R"], atol=1e-6)
+    np.testing.assert_allclose(b["t"], 3 * a["t"], rtol=1e-5)
 
 
 def test_textureless_views_give_no_estimate():
