@@ -599,42 +599,52 @@ class Reconstructor:
 
     @staticmethod
     def _poses_from_matches(images, K_in, T_in, D, K_out, T_out, ref):
-        """Views without extrinsics get their pose relative to the reference view from matched
-        features (`magp_ros.relpose`), where enough matches support it; the camera head's
-        prediction stays otherwise. A translation known only in direction takes its length from
-        the depth either view has (`relpose.metric_scale`), else keeps the network's. Views
-        without K take the focal length the estimate found. Updates K_out and T_out in place;
-        returns {view: supporting matches}."""
+        """Views without extrinsics get their pose from matched features (`magp_ros.relpose`)
+        against each posed view, where enough matches support it: of the supported estimates,
+        a metric one (the posed view or this one has depth) before one known only in
+        direction, then the one with the most matches. The camera head's prediction stays
+        otherwise. A translation known only in direction takes its length from the depth
+        either view has (`relpose.metric_scale`), else keeps the network's. Views without K
+        take the focal length the estimate found. Updates K_out and T_out in place; returns
+        {view: supporting matches}."""
         import cv2
 
         from magp_ros import relpose
 
         done = {}
         feats = {}
+        anchors = [ref] + [j for j in range(len(images)) if j != ref and T_in[j] is not None]
         for i in range(len(images)):
             if i == ref or T_in[i] is not None:
                 continue
-            for k in (ref, i):
-                if k not in feats:
-                    feats[k] = relpose.features(images[k])
-            try:
-                r = relpose.relative_pose(images[ref], images[i], D[ref], D[i], K_in[ref], K_in[i],
-                                          feats=(feats[ref], feats[i]))
-            except (cv2.error, np.linalg.LinAlgError, ValueError):
-                r = None     # an estimator failed on degenerate matches: keep the camera head's
-            if r is None or not r["reliable"]:
+            best = None
+            for j in anchors:
+                for k in (j, i):
+                    if k not in feats:
+                        feats[k] = relpose.features(images[k])
+                try:
+                    r = relpose.relative_pose(images[j], images[i], D[j], D[i], K_in[j], K_in[i],
+                                              feats=(feats[j], feats[i]))
+                except (cv2.error, np.linalg.LinAlgError, ValueError):
+                    r = None     # an estimator failed on degenerate matches
+                if r is not None and r["reliable"]:
+                    key = (r["metric"] or relpose.metric_scale(r, D[j], D[i]) is not None, r["n_inl"])
+                    if best is None or key > best[0]:
+                        best = (key, j, r)
+            if best is None:
                 continue
+            _, j, r = best
             t = r["t"]
             if not r["metric"]:
                 # its length from depth either view has (exactly metric), else the network's
-                k = relpose.metric_scale(r, D[ref], D[i])
-                t = t * (k if k is not None else np.linalg.norm((np.linalg.inv(T_out[ref]) @ T_out[i])[:3, 3]))
+                k = relpose.metric_scale(r, D[j], D[i])
+                t = t * (k if k is not None else np.linalg.norm((np.linalg.inv(T_out[j]) @ T_out[i])[:3, 3]))
             T_rel = np.eye(4)
             T_rel[:3, :3], T_rel[:3, 3] = r["R"], t
-            T_out[i] = T_out[ref] @ T_rel
+            T_out[i] = T_out[j] @ T_rel
             if K_in[i] is None:
                 K_out[i] = r["K1"]
-            if K_in[ref] is None and not done:
+            if j == ref and K_in[ref] is None and not done:
                 K_out[ref] = r["K0"]
             done[i] = r["n_inl"]
         return done
