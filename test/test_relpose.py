@@ -145,3 +145,19 @@ def test_a_view_without_depth_or_extrinsics_takes_metres_from_its_neighbours_dep
         s_err.append(ev.scale_error(o["depth"][1:], s["depth"][1:])[0])
     assert np.median(t_err) < 0.4, np.round(t_err, 2)
     assert np.median(s_err) < 0.1, np.round(s_err, 2)
+
+
+def test_a_view_without_extrinsics_is_posed_against_whichever_posed_view_it_sees_best():
+    """Two posed RGB-D cameras and a third camera without calibration that shares too little
+    with the first to be posed from it (under 12 matches), but plenty with the second: it is
+    posed from the second. Matched against the reference view only, it kept the camera head's
+    pose, 29 deg off."""
+    s = ev.heldout_scene(1_000_000 + 6000, 3)                     # head+wrist tabletop, 3 views
+    T = s["cam_to_world"]
+    D = [s["depth"][0], s["depth"][1], None]
+    r0 = relpose.relative_pose(s["rgb"][0], s["rgb"][2], D[0], None, K0=s["K"][0])
+    assert r0 is None or not r0["reliable"]                         # what made this scene the case
+    o = Reconstructor(num_threads=1)(list(s["rgb"]), K=[s["K"][0], s["K"][1], None], cam_to_world=[T[0], T[1], None], depth=D)
+    assert 2 in o["pose_matches"]
+    assert ev.relative_pose_errors(o["cam_to_world"], T, 1, 2)[0] < 2.0
+    np.testing.assert_array_equal(o["cam_to_world"][:2], T[:2])     # the given poses stay
