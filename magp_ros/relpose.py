@@ -7,15 +7,20 @@ frames), `relative_pose` returns camera 1's rotation and position in camera 0's 
 - both views with metric depth: the matches back-projected to 3D and aligned rigidly (3-point
   MSAC + Kabsch). Unknown focal lengths are searched on a grid: wrong focals bend the
   back-projected geometry so that no rigid motion fits it. The translation is metric.
+- only view 0 with metric depth and K (a posed depth camera, or depth triangulated from a
+  posed rig), or only view 1: PnP on that view's back-projected matches; unknown intrinsics
+  of the other view (focal length, fy/fx, principal point) are refined with the pose. The
+  translation is metric.
 - otherwise: the essential matrix (5-point, USAC) with the given K, or, without K, focal
   lengths from the fundamental matrix (E = K1^T F K0 has two equal singular values), a
   vanishing-point prior per view and a joint fit of (R, t, f0, f1). The translation is a unit
   direction.
 
-Unknown intrinsics are fx = fy with the principal point at the image centre. `reliable` flags
-estimates with enough support; below it the caller keeps its own. Measured on the 100 held-out
-scenes of magp_eval (2 views, no K given): median rotation error 1.8 deg with depth, 4.7 deg from
-images alone; the network's is 55 deg.
+Unknown intrinsics are fx = fy with the principal point at the image centre, except on the
+PnP path. `reliable` flags estimates with enough support; below it the caller keeps its own.
+Measured on the 100 held-out scenes of magp_eval (2 views, no K given): median rotation error
+1.8 deg with depth, 5.2 deg from images alone; the network's is 55 deg. PnP, on 45 validation
+scenes with K and depth in view 0 only: 0.9 deg (the epipolar path with K0: 5.2 deg).
 """
 from __future__ import annotations
 
