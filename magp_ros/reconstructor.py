@@ -628,16 +628,17 @@ class Reconstructor:
                 except (cv2.error, np.linalg.LinAlgError, ValueError):
                     r = None     # an estimator failed on degenerate matches
                 if r is not None and r["reliable"]:
-                    key = (r["metric"] or relpose.metric_scale(r, D[j], D[i]) is not None, r["n_inl"])
+                    # a translation known in direction only: its length from depth either view has
+                    k = None if r["metric"] else relpose.metric_scale(r, D[j], D[i])
+                    key = (r["metric"] or k is not None, r["n_inl"])
                     if best is None or key > best[0]:
-                        best = (key, j, r)
+                        best = (key, j, r, k)
             if best is None:
                 continue
-            _, j, r = best
+            _, j, r, k = best
             t = r["t"]
             if not r["metric"]:
-                # its length from depth either view has (exactly metric), else the network's
-                k = relpose.metric_scale(r, D[j], D[i])
+                # exactly metric where depth gave the length, else the network's
                 t = t * (k if k is not None else np.linalg.norm((np.linalg.inv(T_out[j]) @ T_out[i])[:3, 3]))
             T_rel = np.eye(4)
             T_rel[:3, :3], T_rel[:3, 3] = r["R"], t

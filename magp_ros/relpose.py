@@ -162,16 +162,24 @@ def pose_from_depth(p0, p1, D0, D1, shapes, K0=None, K1=None, iters=200, maxpts=
                 reliable=int(inl.sum()) >= MIN_INLIERS_DEPTH)
 
 
-def _depth_at(D, p, max_px=2.0):
-    """Depth of D at pixels p (M,2): the pixel's own, or for sparse D (under 30 % valid) the
-    nearest measurement within max_px; NaN where none."""
+def _depth_at(D, p, max_px=2.0, nearest=None):
+    """Depth of D at pixels p (M,2), NaN where none or outside the image: the pixel's own
+    measurement, or the nearest one within max_px (`nearest`: always; None: where D is sparse,
+    under 30 % of its pixels valid)."""
+    h, w = D.shape
+    u, v = np.round(p[:, 0]).astype(int), np.round(p[:, 1]).astype(int)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    u, v = u[inside], v[inside]
+    out = np.full(len(p), np.nan)
     valid = np.isfinite(D) & (D > 0)
     if not valid.any():
-        return np.full(len(p), np.nan)
-    if valid.mean() >= 0.3:
-        return _sample(np.where(valid, D, np.nan), p)
-    filled, dist = nn_fill(D, valid)
-    return np.where(_sample(dist, p) <= max_px, _sample(filled, p), np.nan)
+        return out
+    if (valid.mean() < 0.3) if nearest is None else nearest:
+        filled, dist = nn_fill(D, valid)
+        out[inside] = np.where(dist[v, u] <= max_px, filled[v, u], np.nan)
+    else:
+        out[inside] = np.where(valid[v, u], D[v, u], np.nan)
+    return out
 
 
 def pose_from_points(p0, p1, D0, shapes, K0, K1=None, iters=300):
@@ -393,16 +401,8 @@ def metric_scale(r, depth0=None, depth1=None, min_samples=5):
     for D, p, z in ((depth0, a, z0), (depth1, b, z1)):
         if D is None or len(p) == 0:
             continue
-        h, w = D.shape
-        valid = np.isfinite(D) & (D > 0)
-        if not valid.any():
-            continue
-        filled, dist = nn_fill(D, valid)
-        u, v = np.round(p[:, 0]).astype(int), np.round(p[:, 1]).astype(int)
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (z > 0) & (ang >= triangulate.MIN_PARALLAX_DEG)
-        d = np.full(len(p), np.nan)
-        d[ok] = np.where(dist[v[ok], u[ok]] <= 2.0, filled[v[ok], u[ok]], np.nan)
-        ok &= np.isfinite(d)
+        d = _depth_at(D, p, nearest=True)
+        ok = (z > 0) & (ang >= triangulate.MIN_PARALLAX_DEG) & np.isfinite(d)
         ratios.append(d[ok] / z[ok])
     ratios = np.concatenate(ratios) if ratios else np.zeros(0)
     return float(np.median(ratios)) if len(ratios) >= min_samples else None
