@@ -231,10 +231,12 @@ def rig_depth(images, K, T, D, cache=None):
     """{view: (depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
     that have K and a pose but no depth, when another view is posed: every pixel of the posed
     depth views carried in (nearest first), features triangulated against the other posed
-    views where none landed (`magp_ros.triangulate`; `cache` as for its `metric_evidence`),
+    views where none landed (`magp_ros.triangulate`; `cache` as for its `metric_evidence`)
+    and grown from there across wide baselines (`magp_ros.propagate`, `growth_pairs`),
     and where still nothing is, the depth of stereo pairs among the views without depth
     (`stereo_pairs`): a pair's own views get it directly, the others carried in like a depth
     camera's. The sample count is the number of pixels with depth."""
+    from magp_ros import propagate
     from magp_ros import triangulate as tri
 
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
@@ -246,6 +248,7 @@ def rig_depth(images, K, T, D, cache=None):
     for i, (uv, z) in evidence.items():
         keep = tri.neighbour_consistent(uv, z)
         evidence[i] = (uv[keep], z[keep])
+    evidence = propagate.densify(images, K, T, evidence, growth_pairs(T, D, need, posed), cache.setdefault('greys', {}))
     dense = stereo_pairs(images, K, T, need, evidence, cache)
     out = {}
     for i, (uv, z) in evidence.items():
@@ -272,6 +275,21 @@ def rig_depth(images, K, T, D, cache=None):
 
 
 STEREO_SCALE_SAMPLES = 20     # triangulated features on a stereo view that set its scale
+
+
+def growth_pairs(T, D, need, posed):
+    """Ordered pairs (i, j) whose triangulated samples in view i are grown against view j
+    (`magp_ros.propagate`): i without depth, j posed without dense depth (a depth camera's is
+    carried in whole), and not a stereo pair (semi-global matching covers those)."""
+    from magp_ros import stereo
+    from magp_ros import triangulate as tri
+
+    def dense(j):
+        return D[j] is not None and np.count_nonzero(np.isfinite(D[j])) >= tri.CARRY_ONLY_FRACTION * D[j].size
+
+    return [(i, j) for i in need for j in posed
+            if j != i and not dense(j) and np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) > 0
+            and not stereo.side_by_side(T[i], T[j]) and not stereo.side_by_side(T[j], T[i])]
 
 
 def stereo_pairs(images, K, T, views, evidence, cache):
