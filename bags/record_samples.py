@@ -236,12 +236,13 @@ class Msgs:
                 x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
 
     def pose(self, T):
+        # rounded like a params file's poses: the last bit of a float64 from numpy's vector
+        # kernels differs between CPUs (AVX2 against AVX-512), and --check compares bytes
         t = self.t
-        q = matrix_to_quat(T[:3, :3])
+        x, y, z, qx, qy, qz, qw = pose7(T)
         return t['geometry_msgs/msg/Pose'](
-            position=t['geometry_msgs/msg/Point'](x=float(T[0, 3]), y=float(T[1, 3]),
-                                                  z=float(T[2, 3])),
-            orientation=t['geometry_msgs/msg/Quaternion'](x=q[0], y=q[1], z=q[2], w=q[3]))
+            position=t['geometry_msgs/msg/Point'](x=x, y=y, z=z),
+            orientation=t['geometry_msgs/msg/Quaternion'](x=qx, y=qy, z=qz, w=qw))
 
     def pose_stamped(self, stamp_ns, frame, T):
         return self.t['geometry_msgs/msg/PoseStamped'](header=self.header(stamp_ns, frame),

@@ -5,12 +5,12 @@ wrist) with a few dozen to a few hundred samples, and semi-global matching fails
 (`magp_ros.stereo`: its fronto-parallel windows foreshorten). Matches are not needed
 everywhere, though: a verified sample's neighbours on the same surface lie at nearly its
 depth. Growth (as in Lhuillier and Quan's quasi-dense matching) tries, at each unassigned
-cell of a lattice next to assigned ones, its neighbours' depths (a little nearer, the same,
-a little farther) on a few surface orientations, and keeps the best when the cell's patch
+cell of a lattice next to assigned ones, its neighbours' points continued on a few surface
+orientations (then the best a little nearer and farther), and keeps the best when the cell's patch
 correlates with the other view through that plane (ZNCC) and does so clearly better there
 than half a cell nearer or farther along the epipolar line. Textureless cells are never
 taken: their correlation decides nothing. A cell grown in one view is a match in the other
-too, so `densify` carries it there and grows again from it.
+too, so `densify` carries it there as well.
 
 All depths come from the given poses, so they scale exactly with the given translations.
 On 40 validation scenes (2 views, 320x240, camera given, no depth) the views of non-stereo
@@ -23,14 +23,14 @@ import numpy as np
 
 from magp_ros import triangulate as tri
 
-STEP = 4             # lattice step, pixels of the grey image (`triangulate.grey_image`)
+CELLS = 64           # lattice cells across the grey image's long side (`triangulate.grey_image`):
+                     # finer added nothing the network's input resolution keeps, at more cost
 RADIUS = 3           # (2r+1)^2 patches
 MIN_ZNCC = 0.85      # a grown cell's patch must correlate at least this well
 MIN_STD = 1.0        # grey levels: flatter patches are textureless
 PEAK_MARGIN = 0.05   # ...and this much better than half a cell nearer or farther on its epipolar line
-DEPTH_STEPS = (0.98, 1.0, 1.02)
-MAX_ITERS = 60
-ROUNDS = 2           # growth, carried into the other views, grown again from there
+REFINE = (0.98, 1.02)   # the best plane's depth is tried this much nearer and farther too
+MAX_ITERS = 30       # growth steps (one cell each); more added nothing on validation scenes
 
 
 def _normals(rays, R):
@@ -44,78 +44,37 @@ def _normals(rays, R):
     return np.stack(out, 1)
 
 
-def plane_zncc(grey_i, grey_j, uv, z, n, K_i, K_j, T_ij, a, na):
-    """ZNCC (M,C) of view i's patches around uv (M,2) (zero-mean a (M,P), norms na (M,)) with
-    view j through the planes at depth z (M,C) with normals n (M,C,3) (camera i); -1 where a
-    patch leaves view j or the plane is behind a camera."""
-    R, t = T_ij[:3, :3], T_ij[:3, 3]
-    Ki_inv = np.linalg.inv(K_i)
-    g = np.arange(-RADIUS, RADIUS + 1, dtype=np.float32)
-    du, dv = (o.ravel() for o in np.meshgrid(g, g))
-    x = (uv[:, :1] + du[None]).astype(np.float32)[:, None]                     # (M,1,P)
-    y = (uv[:, 1:] + dv[None]).astype(np.float32)[:, None]
-    ray = np.c_[uv, np.ones(len(uv))] @ Ki_inv.T                                # (M,3)
-    X = ray[:, None] * z[..., None]                                             # (M,C,3)
-    d = np.einsum("mck,mck->mc", n, X)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        gv = ((n / d[..., None]) @ Ki_inv).astype(np.float32)                    # (M,C,3)
-        s = gv[..., :1] * x + gv[..., 1:2] * y + gv[..., 2:]                    # (M,C,P)
-        H = (K_j @ R @ Ki_inv).astype(np.float32)
-        kt = (K_j @ t).astype(np.float32)
-        base = [H[k, 0] * x + H[k, 1] * y + H[k, 2] for k in range(3)]
-        qz = base[2] + kt[2] * s
-        qx = (base[0] + kt[0] * s) / qz
-        qy = (base[1] + kt[1] * s) / qz
-        bad = ~((s > 0) & (qz > 0) & np.isfinite(qx) & np.isfinite(qy))
-    qx[bad] = -10.0
-    qy[bad] = -10.0
-    pj = tri._bilinear(grey_j, qx, qy)
-    b = pj - pj.mean(2, keepdims=True)
-    with np.errstate(invalid="ignore"):
-        zn = (a[:, None] * b).sum(2) / (na[:, None] * np.sqrt((b * b).sum(2)) + 1e-6)
-    return np.nan_to_num(zn, nan=-1.0)
-
-
-def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z, state=None):
+def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
     """Seeds uv (M,2) with depth z (M,) in view i (pixels of the grey images, float32 (H,W);
     K_* for those pixels) -> (uv (N,2), z (N,)) of the cells grown from them (seeds not
-    included). `state`: a dict kept between calls for the same pair, so a later call with new
-    seeds resumes the growth (cells already grown or tried are not tried again unless they
-    gained a neighbour)."""
+    included)."""
     h, w = grey_i.shape
-    rows, cols = (h - 2 * RADIUS - 1) // STEP + 1, (w - 2 * RADIUS - 1) // STEP + 1
+    step = max(3, round(max(h, w) / CELLS))
+    rows, cols = (h - 2 * RADIUS - 1) // step + 1, (w - 2 * RADIUS - 1) // step + 1
     if rows < 1 or cols < 1 or len(z) == 0:
         return np.zeros((0, 2)), np.zeros(0)
-    cu = RADIUS + STEP * np.arange(cols, dtype=np.float64)
-    cv = RADIUS + STEP * np.arange(rows, dtype=np.float64)
-    st = {} if state is None else state
-    if "Z" not in st:
-        # the patches of view i, once: texture and zero-mean values
-        g = np.arange(-RADIUS, RADIUS + 1, dtype=np.float32)
-        du, dv = (o.ravel() for o in np.meshgrid(g, g))
-        U, V = np.meshgrid(cu, cv)
-        px = (U.reshape(-1, 1) + du[None]).astype(np.int64)
-        py = (V.reshape(-1, 1) + dv[None]).astype(np.int64)
-        patches = grey_i[py, px].reshape(rows, cols, -1)
-        st["A"] = patches - patches.mean(2, keepdims=True)
-        st["NA"] = np.sqrt((st["A"] * st["A"]).sum(2))
-        st["textured"] = patches.std(2) >= MIN_STD
-        st["Z"] = np.full((rows, cols), np.nan)
-        # a cell is tried again only when it has gained an assigned neighbour since its last try
-        st["tried_with"] = np.zeros((rows, cols), int)
-    A, NA, textured, Z, tried_with = st["A"], st["NA"], st["textured"], st["Z"], st["tried_with"]
-    ci = np.clip(np.round((uv[:, 1] - RADIUS) / STEP).astype(int), 0, rows - 1)
-    cj = np.clip(np.round((uv[:, 0] - RADIUS) / STEP).astype(int), 0, cols - 1)
-    seeded = np.zeros((rows, cols), bool)
-    for r, c, d in zip(ci, cj, z):
-        if np.isnan(Z[r, c]) or seeded[r, c]:
-            Z[r, c] = d if np.isnan(Z[r, c]) else min(Z[r, c], d)
-            seeded[r, c] = True
-    before = np.isfinite(Z)
+    cu = RADIUS + step * np.arange(cols, dtype=np.float64)
+    cv = RADIUS + step * np.arange(rows, dtype=np.float64)
+    # the patches of view i, once: texture and zero-mean values
+    g = np.arange(-RADIUS, RADIUS + 1, dtype=np.float32)
+    du, dv = (o.ravel() for o in np.meshgrid(g, g))
+    U, V = np.meshgrid(cu, cv)
+    px = (U.reshape(-1, 1) + du[None]).astype(np.int64)
+    py = (V.reshape(-1, 1) + dv[None]).astype(np.int64)
+    patches = grey_i[py, px].reshape(rows, cols, -1)
+    A = patches - patches.mean(2, keepdims=True)
+    NA = np.sqrt((A * A).sum(2))
+    textured = patches.std(2) >= MIN_STD
+    Z = np.full((rows, cols), np.nan)
+    ci = np.clip(np.round((uv[:, 1] - RADIUS) / step).astype(int), 0, rows - 1)
+    cj = np.clip(np.round((uv[:, 0] - RADIUS) / step).astype(int), 0, cols - 1)
+    np.fmin.at(Z, (ci, cj), z)                 # the nearest seed where several share a cell
+    seeded = np.isfinite(Z)
+    # a cell is tried again only when it has gained an assigned neighbour since its last try
+    tried_with = np.zeros((rows, cols), int)
     T_ij = np.linalg.inv(T_j) @ T_i
     Ki_inv = np.linalg.inv(K_i)
-    offs = np.array([[-STEP, 0], [STEP, 0], [0, -STEP], [0, STEP]], float)      # (du, dv) to each neighbour
-    steps = np.array(DEPTH_STEPS)
+    offs = np.array([[-step, 0], [step, 0], [0, -step], [0, step]], float)      # (du, dv) to each neighbour
     for _ in range(MAX_ITERS):
         have = np.isfinite(Z)
         nb = np.full((4, rows, cols), np.nan)
@@ -130,38 +89,42 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z, state=None):
         rays = np.c_[uvc, np.ones(m)] @ Ki_inv.T                                # (M,3), z = 1
         nrm = _normals(rays / np.linalg.norm(rays, axis=1, keepdims=True), T_i[:3, :3])   # (M,4,3)
         # one row per (cell, assigned neighbour): the neighbour's point continued on each
-        # candidate plane to this cell's ray, a little nearer, there, a little farther
+        # candidate plane to this cell's ray
         nz = nb[:, r, c].T                                                          # (M,4)
         fm, fa = np.nonzero(np.isfinite(nz))                                        # sorted by cell
         X_nb = np.c_[uvc[fm] + offs[fa], np.ones(len(fm))] @ Ki_inv.T * nz[fm, fa][:, None]   # (R,3)
         with np.errstate(divide="ignore", invalid="ignore"):
-            zp = np.einsum("rnk,rk->rn", nrm[fm], X_nb) / np.einsum("rnk,rk->rn", nrm[fm], rays[fm])  # (R,4)
-        zc = (zp[..., None] * steps).reshape(len(fm), -1)                           # (R,4*S)
-        nc = np.repeat(nrm[fm], len(steps), axis=1)                                 # (R,4*S,3)
+            zc = np.einsum("rnk,rk->rn", nrm[fm], X_nb) / np.einsum("rnk,rk->rn", nrm[fm], rays[fm])  # (R,4)
         ok = np.isfinite(zc) & (zc > 0)
         zc = np.where(ok, zc, 1.0)
-        zn = plane_zncc(grey_i, grey_j, uvc[fm], zc, nc, K_i, K_j, T_ij, A[r[fm], c[fm]], NA[r[fm], c[fm]])
+        zn = tri.plane_zncc(grey_i, grey_j, uvc[fm], zc, nrm[fm], K_i, K_j, T_ij, A[r[fm], c[fm]], NA[r[fm], c[fm]], RADIUS)
         zn[~ok] = -1.0
         k = zn.argmax(1)
         rb = zn[np.arange(len(fm)), k]
-        # each cell's best row
+        # each cell's best row, then its depth a little nearer and farther on the same plane
         first = np.r_[0, np.flatnonzero(np.diff(fm)) + 1]
         pick = np.lexsort((-rb, fm))[first]
-        best, zb, nb_ = rb[pick], zc[pick, k[pick]], nc[pick, k[pick]]
+        best, zb, nb_ = rb[pick], zc[pick, k[pick]], nrm[fm[pick], k[pick]]
+        zr = zb[:, None] * np.array(REFINE)
+        zn = tri.plane_zncc(grey_i, grey_j, uvc, zr, np.repeat(nb_[:, None], len(REFINE), 1), K_i, K_j, T_ij,
+                        A[r, c], NA[r, c], RADIUS)
+        better = zn.max(1) > best
+        zb = np.where(better, zr[np.arange(m), zn.argmax(1)], zb)
+        best = np.maximum(best, zn.max(1))
         # the match must stand out along its epipolar line: half a cell's step of disparity
         # nearer and farther must correlate clearly worse
-        off = _depth_one_step(rays * zb[:, None], K_j, T_ij)
-        alt = plane_zncc(grey_i, grey_j, uvc, np.c_[zb * off[:, 0], zb * off[:, 1]],
-                         np.stack([nb_, nb_], 1), K_i, K_j, T_ij, A[r, c], NA[r, c])
+        off = _depth_one_step(rays * zb[:, None], K_j, T_ij, step / 2)
+        alt = tri.plane_zncc(grey_i, grey_j, uvc, np.c_[zb * off[:, 0], zb * off[:, 1]],
+                         np.stack([nb_, nb_], 1), K_i, K_j, T_ij, A[r, c], NA[r, c], RADIUS)
         take = (best >= MIN_ZNCC) & (best - alt.max(1) >= PEAK_MARGIN)
         Z[r[take], c[take]] = zb[take]
         tried_with[r, c] = n_nb[r, c]
-    grown = np.isfinite(Z) & ~before
+    grown = np.isfinite(Z) & ~seeded
     r, c = np.nonzero(grown)
     return np.c_[cu[c], cv[r]], Z[r, c]
 
 
-def _depth_one_step(X, K_j, T_ij, px=float(STEP) / 2):
+def _depth_one_step(X, K_j, T_ij, px):
     """Depth factors (M,2) that move camera-i points X (M,3) by `px` pixels along their
     epipolar line in view j, nearer and farther (finite differences)."""
     def proj(P):
@@ -187,47 +150,26 @@ def _to_view(uv, z, K_i, T_i, K_j, T_j, shape_j):
     return uvj[inside], Xc[front, 2][inside]
 
 
-def densify(images, K, T, evidence, pairs, greys, rounds=None):
+def densify(images, K, T, evidence, pairs, greys):
     """evidence {view: (uv (M,2), z (M,))} of triangulated samples (input pixels, metres) ->
     the same with the cells grown from them added, for every ordered pair (i, j) in `pairs`
     (views i in evidence, j posed). A cell grown in view i was matched in view j, so it is
-    view j's sample too: each round's growth is carried into the other views of `evidence`,
-    and the next round grows from there. greys: {view: (float32 grey, scale)} as
+    also carried into the other views of `evidence`. greys: {view: (float32 grey, scale)} as
     `triangulate.grey_image` gives (filled here where missing)."""
-    out = {i: (np.asarray(uv, np.float64), np.asarray(z, np.float64)) for i, (uv, z) in evidence.items()}
+    out = {i: ([np.asarray(uv, np.float64)], [np.asarray(z, np.float64)]) for i, (uv, z) in evidence.items()}
     for k in {k for p in pairs for k in p}:
         if k not in greys:
             g, f = tri.grey_image(images[k])
             greys[k] = g.astype(np.float32), f
-    seeds = out
-    states = {p: {} for p in pairs}
-    for _ in range(ROUNDS if rounds is None else rounds):
-        new = {i: ([], []) for i in out}
-        for i, j in pairs:
-            uv, z = seeds.get(i, (np.zeros((0, 2)), np.zeros(0)))
-            if len(z) == 0:
-                continue
-            (gi, fi), (gj, fj) = greys[i], greys[j]
-            guv, gz = grow(gi, gj, tri._scaled_K(K[i], fi), tri._scaled_K(K[j], fj), T[i], T[j],
-                           (uv + 0.5) * fi - 0.5, z, states[(i, j)])
-            if len(gz) == 0:
-                continue
-            guv = (guv + 0.5) / fi - 0.5
-            out_i = new.setdefault(('own', i), ([], []))
-            out_i[0].append(guv)
-            out_i[1].append(gz)
-            for k in out:
-                if k != i:
-                    kuv, kz = _to_view(guv, gz, K[i], T[i], K[k], T[k], images[k].shape[:2])
-                    new[k][0].append(kuv)
-                    new[k][1].append(kz)
-        # the next round grows from what the other views' growth carried in (a view's own
-        # grown cells are already in its pair's state)
-        grown = {key: (np.concatenate(a), np.concatenate(b)) for key, (a, b) in new.items() if a}
-        seeds = {i: v for i, v in grown.items() if not isinstance(i, tuple)}
-        for key, (uv, z) in grown.items():
-            i = key[1] if isinstance(key, tuple) else key
-            out[i] = (np.concatenate([out[i][0], uv]), np.concatenate([out[i][1], z]))
-        if not seeds:
-            break
-    return out
+    for i, j in pairs:
+        uv, z = evidence.get(i, (np.zeros((0, 2)), np.zeros(0)))
+        if len(z) == 0:
+            continue
+        (gi, fi), (gj, fj) = greys[i], greys[j]
+        guv, gz = grow(gi, gj, tri._scaled_K(K[i], fi), tri._scaled_K(K[j], fj), T[i], T[j], (uv + 0.5) * fi - 0.5, z)
+        guv = (guv + 0.5) / fi - 0.5
+        for k in out:
+            kuv, kz = (guv, gz) if k == i else _to_view(guv, gz, K[i], T[i], K[k], T[k], images[k].shape[:2])
+            out[k][0].append(kuv)
+            out[k][1].append(kz)
+    return {i: (np.concatenate(a), np.concatenate(b)) for i, (a, b) in out.items()}

@@ -178,10 +178,47 @@ def _plane_normals(X, R):
     return -ray[:, None], np.stack(axes, 1), np.stack(tilts, 1)
 
 
+def plane_zncc(grey_i, grey_j, uv, z, n, K_i, K_j, T_ij, a, na, r):
+    """ZNCC (M,C) of view i's (2r+1)^2 patches around pixels uv (M,2) (their zero-mean values
+    a (M,P) and norms na (M,)) with view j's image through the planes at depth z (M,C) with
+    normals n (M,C,3) in camera i (the planes' homographies; T_ij: camera i -> camera j).
+    grey_*: float32 (H,W). -1 where a patch leaves view j or a plane is behind a camera."""
+    R, t = T_ij[:3, :3], T_ij[:3, 3]
+    Ki_inv = np.linalg.inv(K_i)
+    g = np.arange(-r, r + 1, dtype=np.float32)
+    du, dv = (o.ravel() for o in np.meshgrid(g, g))                         # (P,) offsets
+    # patch pixels as (M,1,P) planes of x and y, in float32 (numpy runs ~4x slower over a
+    # trailing axis of 3)
+    x = (uv[:, :1].astype(np.float32) + du[None])[:, None]
+    y = (uv[:, 1:].astype(np.float32) + dv[None])[:, None]
+    X = (np.c_[uv, np.ones(len(uv))] @ Ki_inv.T)[:, None] * z[..., None]    # (M,C,3) camera i
+    d = np.einsum("mck,mck->mc", n, X)
+    # Through the plane n.Y = d, the pixel (x, y) maps to K_j (R ray + t (n.ray) / d) with
+    # ray = K_i^-1 (x, y, 1): the part H (x, y, 1), H = K_j R K_i^-1, is the same for every
+    # plane, and only the scalar (n.ray) / d = g.(x, y, 1), g = K_i^-T n / d, varies
+    H = (K_j @ R @ Ki_inv).astype(np.float32)
+    kt = (K_j @ t).astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gv = ((n / d[..., None]) @ Ki_inv).astype(np.float32)               # (M,C,3) K_i^-T n / d
+        s = gv[..., :1] * x + gv[..., 1:2] * y + gv[..., 2:]                # (M,C,P) (n.ray)/d
+        qz = (H[2, 0] * x + H[2, 1] * y + H[2, 2]) + kt[2] * s
+        qx = ((H[0, 0] * x + H[0, 1] * y + H[0, 2]) + kt[0] * s) / qz
+        qy = ((H[1, 0] * x + H[1, 1] * y + H[1, 2]) + kt[1] * s) / qz
+        # the plane in front of camera i along the ray ((n.ray) d > 0), and of camera j
+        bad = ~((s > 0) & (qz > 0) & np.isfinite(qx) & np.isfinite(qy))
+    qx[bad] = -10.0
+    qy[bad] = -10.0
+    pj = _bilinear(grey_j, qx, qy)
+    b = pj - pj.mean(2, keepdims=True)
+    with np.errstate(invalid="ignore"):
+        zn = (a[:, None] * b).sum(2) / (na[:, None] * np.sqrt((b * b).sum(2)) + 1e-6)
+    return np.nan_to_num(zn, nan=-1.0)
+
+
 def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     """Best ZNCC (M,) over surface orientations between the (2r+1)^2 patch of view i around
     each pixel uv (M,2) and view j's image through the plane at depth z with that orientation
-    (the plane's homography). grey_*: float32 (H,W). -1 where a patch leaves an image.
+    (`plane_zncc`). grey_*: float32 (H,W). -1 where a patch leaves an image.
     Fronto-parallel planes are tried first, then the world axes, then the tilts; each stage
     tries only the patches the earlier ones failed (most matches of a narrow baseline pass the
     first, most on table tops and floors the second)."""
@@ -189,49 +226,23 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     best = np.full(m, -1.0)
     if m == 0:
         return best
-    Ki_inv = np.linalg.inv(K_i)
-    X = (np.c_[uv, np.ones(m)] @ Ki_inv.T) * z[:, None]                      # (M,3) camera i
+    X = (np.c_[uv, np.ones(m)] @ np.linalg.inv(K_i).T) * z[:, None]         # (M,3) camera i
     T = np.linalg.inv(T_j) @ T_i
-    R, t = T[:3, :3], T[:3, 3]
     g = np.arange(-r, r + 1, dtype=np.float32)
-    du, dv = (o.ravel() for o in np.meshgrid(g, g))                         # (P,) offsets
-    # patch pixels as (M,P) planes of x and y, in float32 (numpy runs ~4x slower over a
-    # trailing axis of 3)
-    x = uv[:, :1].astype(np.float32) + du[None]
-    y = uv[:, 1:].astype(np.float32) + dv[None]
-    pi = _bilinear(grey_i, x, y)                                            # (M,P)
-    a = pi - pi.mean(1, keepdims=True)
+    du, dv = (o.ravel() for o in np.meshgrid(g, g))
+    pi = _bilinear(grey_i, uv[:, :1].astype(np.float32) + du[None], uv[:, 1:].astype(np.float32) + dv[None])
+    a = pi - pi.mean(1, keepdims=True)                                      # (M,P)
     na = np.sqrt((a * a).sum(1))
-    # Through the plane n.Y = d, the pixel (x, y) maps to K_j (R ray + t (n.ray) / d) with
-    # ray = K_i^-1 (x, y, 1): the part H (x, y, 1), H = K_j R K_i^-1, is the same for every
-    # orientation, and only the scalar (n.ray) / d = g.(x, y, 1), g = K_i^-T n / d, varies
-    H = (K_j @ R @ Ki_inv).astype(np.float32)
-    base = [H[k, 0] * x + H[k, 1] * y + H[k, 2] for k in range(3)]         # 3 x (M,P)
-    kt = (K_j @ t).astype(np.float32)                                       # (3,)
     todo = np.arange(m)
     # fronto-parallel first, then the world axes (table tops, floors, walls), then the tilts:
     # a patch that passes one stage is done, so the order changes the cost, not the decision
     for n in _plane_normals(X, T_i[:3, :3]):                                # (M,N,3) a stage
         if len(todo) == 0:
             break
-        n, Xs = n[todo], X[todo]
-        d = np.einsum("mnk,mk->mn", n, Xs)                                  # (M,N)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            gv = ((n / d[..., None]) @ Ki_inv).astype(np.float32)           # (M,N,3) K_i^-T n / d
-            xs, ys = x[todo][:, None], y[todo][:, None]                     # (M,1,P)
-            s = gv[..., :1] * xs + gv[..., 1:2] * ys + gv[..., 2:]          # (M,N,P) (n.ray)/d
-            qz = base[2][todo][:, None] + kt[2] * s
-            qx = (base[0][todo][:, None] + kt[0] * s) / qz
-            qy = (base[1][todo][:, None] + kt[1] * s) / qz
-            # the plane in front of camera i along the ray ((n.ray) d > 0), and of camera j
-            bad = ~((s > 0) & (qz > 0) & np.isfinite(qx) & np.isfinite(qy))
-        qx[bad] = -10.0
-        qy[bad] = -10.0
-        pj = _bilinear(grey_j, qx, qy)
-        b = pj - pj.mean(2, keepdims=True)
-        with np.errstate(invalid="ignore"):
-            zncc = (a[todo, None] * b).sum(2) / (na[todo, None] * np.sqrt((b * b).sum(2)) + 1e-6)
-        best[todo] = np.maximum(best[todo], np.nan_to_num(zncc, nan=-1.0).max(1))
+        n = n[todo]
+        zn = plane_zncc(grey_i, grey_j, uv[todo], np.repeat(z[todo, None], n.shape[1], 1), n, K_i, K_j, T,
+                        a[todo], na[todo], r)
+        best[todo] = np.maximum(best[todo], zn.max(1))
         todo = todo[best[todo] < MIN_ZNCC]
     return best
 

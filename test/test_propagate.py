@@ -68,10 +68,10 @@ def test_rig_depth_of_a_wide_baseline_rig_has_more_metric_samples_with_growth(mo
     for i in (3, 9, 16):
         s = ev.heldout_scene(i)
         K, T = list(s["K"]), list(s["cam_to_world"])
-        monkeypatch.setattr(pg, "ROUNDS", 0)
-        before = rig_depth(list(s["rgb"]), K, T, [None, None])
-        monkeypatch.setattr(pg, "ROUNDS", 2)
         after = rig_depth(list(s["rgb"]), K, T, [None, None])
+        with monkeypatch.context() as m:
+            m.setattr(pg, "densify", lambda images, K, T, evidence, pairs, greys: evidence)
+            before = rig_depth(list(s["rgb"]), K, T, [None, None])
         for v in (0, 1):
             assert after[v][1] >= 5 * before[v][1], (i, v, before[v][1], after[v][1])
             e0, e1 = (np.abs(r[v][0] / s["depth"][v] - 1) for r in (before, after))
