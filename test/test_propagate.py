@@ -63,8 +63,7 @@ def test_flat_images_grow_nothing():
 def test_rig_depth_of_a_wide_baseline_rig_has_more_metric_samples_with_growth(monkeypatch):
     """Held-out head+wrist and ring scenes: both views gain many samples (each also the
     cells grown in the other, carried through the poses) and they stay about as metric as the
-    triangulated ones (scene 9's 2 % of wrong samples grow too: 3-4 % after, and 93 % within
-    5 % against 97-98 %)."""
+    triangulated ones (scene 9's 1-2 % of wrong samples grow too: 3-4 % after)."""
     for i in (3, 9, 16):
         s = ev.heldout_scene(i)
         K, T = list(s["K"]), list(s["cam_to_world"])
