@@ -55,6 +55,9 @@ added without calibration; a posed depth head camera with two unposed RGB camera
 scored on the views given no depth (the ones whose depth the rig has to supply), poses on the
 views given no camera.
 
+--rgb-noise SIGMA renders the same held-out scenes with Gaussian sensor noise (std in grey
+levels per channel): the renderer's images are clean, a real camera's are not.
+
 Output: markdown tables on stdout and in --out, the same figures (and per-scene records) as
 JSON in --json. Targets of issue 3 are checked and marked PASS / FAIL next to the figure.
 """
@@ -291,10 +294,10 @@ def median_training_depth(n_samples=64, width=128, height=96, views=2):
 
 # --------------------------------------------------------------------------- one scene
 
-def heldout_scene(i, views=2, width=320, height=240):
+def heldout_scene(i, views=2, width=320, height=240, rgb_noise=0.0):
     from magp_ros.synth import sample_views
 
-    return sample_views(HELDOUT_SEED_BASE + i, views, width, height, KINDS[i % len(KINDS)])
+    return sample_views(HELDOUT_SEED_BASE + i, views, width, height, KINDS[i % len(KINDS)], rgb_noise=rgb_noise)
 
 
 def sensor_depths(sample, seed):
@@ -617,7 +620,8 @@ SEP = "|---|---|---|---|---|"
 
 
 def markdown(S, meta):
-    L = [f"# magp_eval — {meta['n']} held-out scenes, {meta['views']} views, {meta['width']}x{meta['height']}",
+    noise = f", sensor noise std {meta['rgb_noise']:g}" if meta.get("rgb_noise") else ""
+    L = [f"# magp_eval — {meta['n']} held-out scenes, {meta['views']} views, {meta['width']}x{meta['height']}{noise}",
          "",
          f"Weights: `{meta['weights']}` (steps: {meta.get('steps', '?')}); seeds {HELDOUT_SEED_BASE}+i "
          f"(training seeds < 2^31); kinds {', '.join(KINDS)} in turn; wall time {meta.get('wall_s', 0):.0f} s.",
@@ -731,19 +735,19 @@ def run(args):
     med = median_training_depth(args.median_samples, views=args.views)
     records = []
     for i in range(args.n):
-        sample = heldout_scene(i, args.views, args.width, args.height)
+        sample = heldout_scene(i, args.views, args.width, args.height, args.rgb_noise)
         records.append(evaluate_scene(rec, i, sample, med, msea=i < args.msea_n))
         if not args.quiet and ((i + 1) % 10 == 0 or i + 1 == args.n):
             print(f"[magp_eval] {i + 1}/{args.n} scenes, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
     rig_records = []
     for i in range(args.rig_n):
-        rig_records.append(evaluate_rig_scene(rec, i, heldout_scene(RIG_INDEX_BASE + i, 3, args.width, args.height)))
+        rig_records.append(evaluate_rig_scene(rec, i, heldout_scene(RIG_INDEX_BASE + i, 3, args.width, args.height, args.rgb_noise)))
         if not args.quiet and ((i + 1) % 10 == 0 or i + 1 == args.rig_n):
             print(f"[magp_eval] rigs {i + 1}/{args.rig_n} scenes, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
     S = summarise(records)
     if rig_records:
         S["rigs"] = summarise_rigs(rig_records)
-    meta = {"n": args.n, "views": args.views, "width": args.width, "height": args.height,
+    meta = {"n": args.n, "views": args.views, "width": args.width, "height": args.height, "rgb_noise": args.rgb_noise,
             "weights": args.weights or "shipped (magp_ros/weights/magp.safetensors)",
             "steps": rec.meta.get("steps", "?"), "median_depth": med, "median_samples": args.median_samples,
             "heldout_seed_base": HELDOUT_SEED_BASE, "median_seed_base": MEDIAN_SEED_BASE,
@@ -776,6 +780,9 @@ def main(argv=None):
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    ap.add_argument("--rgb-noise", type=float, default=0.0,
+                    help="Gaussian sensor noise on the held-out images, std in 0..255 per channel (default 0: "
+                         "the renderer's clean images; real cameras have about 1-3)")
     ap.add_argument("--median-samples", type=int, default=64, help="training-like scenes for the median-depth baseline")
     ap.add_argument("--msea-n", type=int, default=50,
                     help="run the MSEA ablation (6 extra forwards per scene) on the first this many scenes (default 50; 0: skip)")
@@ -791,6 +798,8 @@ def main(argv=None):
         ap.error("--rig-n must be >= 0")
     if not 1 <= args.views <= 8:
         ap.error("--views must be 1..8")
+    if not 0 <= args.rgb_noise < 255:
+        ap.error("--rgb-noise must be in [0, 255)")
     S, meta, records, rig_records = run(args)
     md = markdown(S, meta)
     print(md)

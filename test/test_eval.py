@@ -230,6 +230,18 @@ def test_heldout_seeds_are_disjoint_from_training(monkeypatch):
     assert [ev.heldout_scene(i, 1, 16, 12)["kind"] for i in range(1, 4)] == ["bin", "shelf", "room"]
 
 
+def test_heldout_scenes_with_sensor_noise_are_the_same_scenes_with_noise():
+    """--rgb-noise: the same held-out scene and cameras, its images with Gaussian noise of the
+    asked std, the same noise on every run."""
+    clean = ev.heldout_scene(5, 2, 64, 48)
+    noisy = ev.heldout_scene(5, 2, 64, 48, rgb_noise=2.0)
+    np.testing.assert_array_equal(noisy["cam_to_world"], clean["cam_to_world"])
+    np.testing.assert_array_equal(noisy["depth"], clean["depth"])
+    np.testing.assert_array_equal(noisy["rgb"], ev.heldout_scene(5, 2, 64, 48, rgb_noise=2.0)["rgb"])
+    diff = noisy["rgb"].astype(float) - clean["rgb"].astype(float)
+    assert 1.5 < diff.std() < 2.5, diff.std()
+
+
 # ----------------------------------------------------------------------------- end to end
 
 def test_magp_eval_runs_end_to_end_and_writes_json(magp_executable, ros_env, tmp_path):
