@@ -96,7 +96,8 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
             zc = np.einsum("rnk,rk->rn", nrm[fm], X_nb) / np.einsum("rnk,rk->rn", nrm[fm], rays[fm])  # (R,4)
         ok = np.isfinite(zc) & (zc > 0)
         zc = np.where(ok, zc, 1.0)
-        zn = tri.plane_zncc(grey_i, grey_j, uvc[fm], zc, nrm[fm], K_i, K_j, T_ij, A[r[fm], c[fm]], NA[r[fm], c[fm]], RADIUS)
+        zn = tri.plane_zncc(grey_i, grey_j, uvc[fm], zc, nrm[fm], K_i, K_j, T_ij, A[r[fm], c[fm]],
+                            NA[r[fm], c[fm]], RADIUS)
         zn[~ok] = -1.0
         k = zn.argmax(1)
         rb = zn[np.arange(len(fm)), k]
@@ -106,7 +107,7 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
         best, zb, nb_ = rb[pick], zc[pick, k[pick]], nrm[fm[pick], k[pick]]
         zr = zb[:, None] * np.array(REFINE)
         zn = tri.plane_zncc(grey_i, grey_j, uvc, zr, np.repeat(nb_[:, None], len(REFINE), 1), K_i, K_j, T_ij,
-                        A[r, c], NA[r, c], RADIUS)
+                            A[r, c], NA[r, c], RADIUS)
         better = zn.max(1) > best
         zb = np.where(better, zr[np.arange(m), zn.argmax(1)], zb)
         best = np.maximum(best, zn.max(1))
@@ -114,7 +115,7 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
         # nearer and farther must correlate clearly worse
         off = _depth_one_step(rays * zb[:, None], K_j, T_ij, step / 2)
         alt = tri.plane_zncc(grey_i, grey_j, uvc, np.c_[zb * off[:, 0], zb * off[:, 1]],
-                         np.stack([nb_, nb_], 1), K_i, K_j, T_ij, A[r, c], NA[r, c], RADIUS)
+                             np.stack([nb_, nb_], 1), K_i, K_j, T_ij, A[r, c], NA[r, c], RADIUS)
         take = (best >= MIN_ZNCC) & (best - alt.max(1) >= PEAK_MARGIN)
         Z[r[take], c[take]] = zb[take]
         tried_with[r, c] = n_nb[r, c]

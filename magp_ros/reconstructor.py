@@ -248,7 +248,8 @@ def rig_depth(images, K, T, D, cache=None):
     for i, (uv, z) in evidence.items():
         keep = tri.neighbour_consistent(uv, z)
         evidence[i] = (uv[keep], z[keep])
-    evidence = propagate.densify(images, K, T, evidence, growth_pairs(T, D, need, posed), cache.setdefault('greys', {}))
+    pairs = growth_pairs(T, D, need, posed)
+    evidence = propagate.densify(images, K, T, evidence, pairs, cache.setdefault('greys', {}))
     dense = stereo_pairs(images, K, T, need, evidence, cache)
     out = {}
     for i, (uv, z) in evidence.items():
@@ -280,16 +281,25 @@ STEREO_SCALE_SAMPLES = 20     # triangulated features on a stereo view that set 
 def growth_pairs(T, D, need, posed):
     """Ordered pairs (i, j) whose triangulated samples in view i are grown against view j
     (`magp_ros.propagate`): i without depth, j posed without dense depth (a depth camera's is
-    carried in whole), and not a stereo pair (semi-global matching covers those)."""
+    carried in whole), not a stereo pair (semi-global matching covers those), and of those
+    the j whose optical axis is nearest i's: the most overlap and the least foreshortening.
+    (Every partner, on validation rigs at 320x240: 3 views δ<1.25 0.703 -> 0.707 for 0.36 ->
+    0.46 s a call, 4 views 0.773 -> 0.777 for 0.6 -> 0.9 s; the growth is carried into every
+    view anyway.)"""
     from magp_ros import stereo
     from magp_ros import triangulate as tri
 
     def dense(j):
         return D[j] is not None and np.count_nonzero(np.isfinite(D[j])) >= tri.CARRY_ONLY_FRACTION * D[j].size
 
-    return [(i, j) for i in need for j in posed
-            if j != i and not dense(j) and np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) > 0
-            and not stereo.side_by_side(T[i], T[j]) and not stereo.side_by_side(T[j], T[i])]
+    pairs = []
+    for i in need:
+        cand = [j for j in posed
+                if j != i and not dense(j) and np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) > 0
+                and not stereo.side_by_side(T[i], T[j]) and not stereo.side_by_side(T[j], T[i])]
+        if cand:
+            pairs.append((i, max(cand, key=lambda j: float(np.dot(T[i][:3, 2], T[j][:3, 2])))))
+    return pairs
 
 
 def stereo_pairs(images, K, T, views, evidence, cache):

@@ -95,3 +95,11 @@ def test_stereo_pairs_and_depth_cameras_are_not_grown_against():
     sparse = np.full((240, 320), np.nan, np.float32)
     sparse[::20, ::20] = 1.0
     assert growth_pairs(T, [None, sparse], [0], [0, 1]) == [(0, 1)]
+    # three views: each is grown against the one whose optical axis is nearest its own
+    rig = ev.heldout_scene(ev.RIG_INDEX_BASE + 1, 3)
+    T = list(rig["cam_to_world"])
+    pairs = growth_pairs(T, [None] * 3, [0, 1, 2], [0, 1, 2])
+    assert [i for i, _ in pairs] == [0, 1, 2]
+    for i, j in pairs:
+        others = [k for k in range(3) if k != i]
+        assert j == max(others, key=lambda k: float(np.dot(T[i][:3, 2], T[k][:3, 2])))
