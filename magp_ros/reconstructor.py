@@ -289,13 +289,10 @@ def growth_pairs(T, D, need, posed):
     from magp_ros import stereo
     from magp_ros import triangulate as tri
 
-    def dense(j):
-        return D[j] is not None and np.count_nonzero(np.isfinite(D[j])) >= tri.CARRY_ONLY_FRACTION * D[j].size
-
     pairs = []
     for i in need:
         cand = [j for j in posed
-                if j != i and not dense(j) and np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) > 0
+                if j != i and not tri.carried_whole(D[j]) and np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) > 0
                 and not stereo.side_by_side(T[i], T[j]) and not stereo.side_by_side(T[j], T[i])]
         if cand:
             pairs.append((i, max(cand, key=lambda j: float(np.dot(T[i][:3, 2], T[j][:3, 2])))))

@@ -336,6 +336,13 @@ def carried_depth(K, T, depth, i, shape_i):
     return np.fmin.reduce(maps) if len(maps) > 1 else maps[0]
 
 
+def carried_whole(depth):
+    """Whether a posed view's depth (None or (H,W), NaN invalid) is dense enough (at least
+    CARRY_ONLY_FRACTION of its pixels) to be carried into other views whole rather than
+    matched against."""
+    return depth is not None and np.count_nonzero(np.isfinite(depth)) >= CARRY_ONLY_FRACTION * depth.size
+
+
 def metric_evidence(images, K, T, depth, views, cache=None):
     """For each view index in `views` (posed, with K, without depth): (pixels (M,2), metric depth
     (M,)) of features triangulated against every other posed view but those with dense depth
@@ -353,7 +360,7 @@ def metric_evidence(images, K, T, depth, views, cache=None):
                 continue
             if np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) <= 0:
                 continue
-            if depth[j] is not None and np.count_nonzero(np.isfinite(depth[j])) >= CARRY_ONLY_FRACTION * depth[j].size:
+            if carried_whole(depth[j]):
                 # a posed depth camera's view already measures everything the two views both
                 # see: `carried_depth` brings it in (matching features against it too gave the
                 # same accuracy in 4.6x the time). Sparse depth (another view's triangulated
