@@ -72,6 +72,11 @@ def main(args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # Ctrl-C shuts the context down from the signal handler; a callback still running
+        # then fails to publish ("publisher's context is invalid"): that is the exit, not an error
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
