@@ -13,13 +13,13 @@ frames), `relative_pose` returns camera 1's rotation and position in camera 0's 
   translation is metric.
 - otherwise: the essential matrix (5-point, USAC) with the given K, or, without K, focal
   lengths from the fundamental matrix (E = K1^T F K0 has two equal singular values), a
-  vanishing-point prior per view and a joint fit of (R, t, f0, f1). The translation is a unit
-  direction.
+  vanishing-point prior per view and a joint fit of (R, t, f0, f1), then the pose once more
+  from the essential matrix with those focal lengths. The translation is a unit direction.
 
 Unknown intrinsics are fx = fy with the principal point at the image centre, except on the
 PnP path. `reliable` flags estimates with enough support; below it the caller keeps its own.
 Measured on the 100 held-out scenes of magp_eval (2 views, no K given): median rotation error
-1.8 deg with depth, 5.2 deg from images alone; the network's is 55 deg. PnP, on 45 validation
+1.8 deg with depth, 4.5 deg from images alone; the network's is 55 deg. PnP, on 45 validation
 scenes with K and depth in view 0 only: 0.9 deg (the epipolar path with K0: 5.2 deg).
 """
 from __future__ import annotations
@@ -381,9 +381,21 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
     x0 = np.r_[Rotation.from_matrix(R0).as_rotvec(), np.arccos(np.clip(t0[2], -1, 1)),
                np.arctan2(t0[1], t0[0]), np.log(f0s[i]), np.log(f1s[j])]
     R, t, g = unpack(least_squares(res, x0, loss='soft_l1', f_scale=1.0, max_nfev=80).x)
-    return dict(R=R.T, t=-R.T @ t, metric=False, K0=K0 if K0 is not None else _K(g[0], c[0]),
-                K1=K1 if K1 is not None else _K(g[1], c[1]), n_inl=int(len(a)),
-                reliable=int(len(a)) >= MIN_INLIERS_IMAGE, inliers=(a, b))
+    K0f = K0 if K0 is not None else _K(g[0], c[0])
+    K1f = K1 if K1 is not None else _K(g[1], c[1])
+    # the pose once more from the essential matrix with the fitted focal lengths, over all
+    # matches: the joint fit bends the rotation to absorb what the intrinsics get wrong (on 171
+    # validation scenes, images only: median rotation error 6.71 -> 6.38 deg, <= 5 deg 37 -> 39 %)
+    # (whether the estimate is reliable stays the joint fit's decision: over all matches, a
+    # dozen inliers turn up in unrelated views too)
+    reliable = len(a) >= MIN_INLIERS_IMAGE
+    e = _E_pose(p0, p1, K0f, K1f, method=cv2.USAC_ACCURATE)
+    if e is not None and e[2].sum() >= len(a):
+        R, t, m = e
+        R, t, a, b = R.T, -R.T @ t, p0[m], p1[m]
+    else:
+        R, t = R.T, -R.T @ t
+    return dict(R=R, t=t, metric=False, K0=K0f, K1=K1f, n_inl=int(len(a)), reliable=reliable, inliers=(a, b))
 
 
 def metric_scale(r, depth0=None, depth1=None, min_samples=5):
