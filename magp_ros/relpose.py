@@ -384,13 +384,20 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
     K0f = K0 if K0 is not None else _K(g[0], c[0])
     K1f = K1 if K1 is not None else _K(g[1], c[1])
     # the pose once more from the essential matrix with the fitted focal lengths, over all
-    # matches: the joint fit bends the rotation to absorb what the intrinsics get wrong (on 171
-    # validation scenes, images only: median rotation error 6.71 -> 6.38 deg, <= 5 deg 37 -> 39 %)
+    # matches, kept where it explains more of them: the joint fit bends the rotation to absorb
+    # what the intrinsics get wrong (171 validation scenes, images only, failures counted:
+    # median rotation error 8.88 -> 8.37 deg; taken always, 8.24, but with single scenes
+    # thrown from 4 to 44 deg)
     # (whether the estimate is reliable stays the joint fit's decision: over all matches, a
     # dozen inliers turn up in unrelated views too)
     reliable = len(a) >= MIN_INLIERS_IMAGE
     e = _E_pose(p0, p1, K0f, K1f, method=cv2.USAC_ACCURATE)
-    if e is not None and e[2].sum() >= len(a):
+
+    def support(R, t):         # matches within 1 px of their epipolar lines under K0f, K1f
+        Fm = np.linalg.inv(K1f).T @ _skew(t) @ R @ np.linalg.inv(K0f)
+        return int(np.count_nonzero(np.abs(_sampson(Fm, p0, p1)) < 1.0))
+
+    if e is not None and support(e[0], e[1]) > support(R, t):
         R, t, m = e
         R, t, a, b = R.T, -R.T @ t, p0[m], p1[m]
     else:
