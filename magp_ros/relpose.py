@@ -19,7 +19,7 @@ frames), `relative_pose` returns camera 1's rotation and position in camera 0's 
 Unknown intrinsics are fx = fy with the principal point at the image centre, except on the
 PnP path. `reliable` flags estimates with enough support; below it the caller keeps its own.
 Measured on the 100 held-out scenes of magp_eval (2 views, no K given): median rotation error
-1.8 deg with depth, 4.5 deg from images alone; the network's is 55 deg. PnP, on 45 validation
+1.8 deg with depth, 5.0 deg from images alone; the network's is 55 deg. PnP, on 45 validation
 scenes with K and depth in view 0 only: 0.9 deg (the epipolar path with K0: 5.2 deg).
 """
 from __future__ import annotations
