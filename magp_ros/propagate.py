@@ -32,17 +32,6 @@ REFINE = (0.98, 1.02)   # the best plane's depth is tried this much nearer and f
 MAX_ITERS = 30       # growth steps (one cell each); more added nothing on validation scenes
 
 
-def _normals(rays, R):
-    """Candidate surface normals (M,4,3) in camera i: fronto-parallel and the world axes
-    (rows of the camera-to-world rotation R), each turned to face the camera."""
-    m = len(rays)
-    out = [-rays]
-    for axis in R:
-        n = np.broadcast_to(axis, (m, 3))
-        out.append(np.where((n * rays).sum(1, keepdims=True) < 0, n, -n))
-    return np.stack(out, 1)
-
-
 def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
     """Seeds uv (M,2) with depth z (M,) in view i (pixels of the grey images, float32 (H,W);
     K_* for those pixels) -> (uv (N,2), z (N,)) of the cells grown from them (seeds not
@@ -86,7 +75,9 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
         m = len(r)
         uvc = np.c_[cu[c], cv[r]]
         rays = np.c_[uvc, np.ones(m)] @ Ki_inv.T                                # (M,3), z = 1
-        nrm = _normals(rays / np.linalg.norm(rays, axis=1, keepdims=True), T_i[:3, :3])   # (M,4,3)
+        # candidate surface normals (M,4,3): fronto-parallel and the world axes, facing the camera
+        ray = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+        nrm = np.concatenate([-ray[:, None], tri.facing_axes(ray, T_i[:3, :3])], 1)
         # one row per (cell, assigned neighbour): the neighbour's point continued on each
         # candidate plane to this cell's ray
         nz = nb[:, r, c].T                                                          # (M,4)

@@ -160,7 +160,6 @@ def _plane_normals(X, R):
     the three stages `photo_consistent` tries them: (M,1,3) the ray itself, (M,3,3) the world
     axes (rooms and furniture are mostly axis-aligned; R is the camera-to-world rotation) and
     (M,28,3) tilts of 30/55/75 degrees around the ray."""
-    m = len(X)
     ray = X / np.linalg.norm(X, axis=1, keepdims=True)
     a = np.where(np.abs(ray[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
     e1 = np.cross(ray, a)
@@ -171,11 +170,17 @@ def _plane_normals(X, R):
         t = np.radians(tilt)
         for az in np.linspace(0, 2 * np.pi, n_az, endpoint=False):
             tilts.append(-np.cos(t) * ray + np.sin(t) * (np.cos(az) * e1 + np.sin(az) * e2))
+    return -ray[:, None], facing_axes(ray, R), np.stack(tilts, 1)
+
+
+def facing_axes(ray, R):
+    """The world axes as surface normals (M,3,3) at unit rays (M,3) of a camera with
+    camera-to-world rotation R, each turned to face the camera."""
     axes = []
     for axis in R:                                  # rows of R: world axes in camera coordinates
-        n = np.broadcast_to(axis, (m, 3))
+        n = np.broadcast_to(axis, (len(ray), 3))
         axes.append(np.where((n * ray).sum(1, keepdims=True) < 0, n, -n))
-    return -ray[:, None], np.stack(axes, 1), np.stack(tilts, 1)
+    return np.stack(axes, 1)
 
 
 def plane_zncc(grey_i, grey_j, uv, z, n, K_i, K_j, T_ij, a, na, r):
