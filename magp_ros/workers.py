@@ -106,6 +106,26 @@ def _process(wired_set):
     return result
 
 
+def kill(executor, timeout=10.0):
+    """Stop a ProcessPoolExecutor's workers now, so that the interpreter can still exit.
+
+    A worker killed while it writes a result leaves part of a message in the result pipe; the
+    executor's manager thread then waits for the rest forever, and Python's exit joins that
+    thread (a replay interrupted with Ctrl-C hung so in CI). This process holds the pipe's
+    write end too, so once the workers are gone, closing it ends the read with EOF: the
+    manager marks the pool broken and exits."""
+    procs = list((getattr(executor, '_processes', None) or {}).values())
+    for p in procs:
+        if p.is_alive():
+            p.kill()
+    for p in procs:
+        p.join(timeout)
+    writer = getattr(getattr(executor, '_result_queue', None), '_writer', None)
+    if writer is not None and not any(p.is_alive() for p in procs):
+        writer.close()
+    executor.shutdown(wait=False, cancel_futures=True)
+
+
 class PipelinePool:
     """`jobs` worker processes, each with its own `Pipeline` (rosbags messages out).
     `submit(input_set)` returns a future of `Pipeline.process`'s result (a `PipelineResult`,
@@ -158,11 +178,7 @@ class PipelinePool:
         failed, a worker died), so the workers are killed instead; their results would be
         discarded, and a pool that lost a worker is not waited on."""
         if cancel:
-            procs = getattr(self._ex, '_processes', None) or {}
-            for p in list(procs.values()):
-                if p.is_alive():
-                    p.kill()
-            self._ex.shutdown(wait=False, cancel_futures=True)
+            kill(self._ex)
         else:
             self._ex.shutdown(wait=True)
 

@@ -105,6 +105,41 @@ def _room_with_workers(start_executable, ros_env, out):
     return proc, _workers(proc)
 
 
+_KILL_MID_WRITE = """
+import concurrent.futures, multiprocessing, sys, time
+sys.path.insert(0, {root!r})
+from magp_ros import workers
+
+def result(n):
+    return b'x' * n       # a few dozen MB: the kill lands while workers write it
+
+if __name__ == '__main__':
+    ex = concurrent.futures.ProcessPoolExecutor(
+        2, mp_context=multiprocessing.get_context('spawn'))
+    futures = [ex.submit(result, 50_000_000) for _ in range(6)]
+    futures[0].result()
+    time.sleep(0.01)
+    workers.kill(ex)
+    print('stopped', flush=True)
+"""
+
+
+def test_workers_killed_while_writing_a_result_let_the_process_exit(tmp_path):
+    # What hung an interrupted --jobs 2 replay in CI: a worker killed mid-result left the
+    # pool's manager thread reading the rest of the message, and Python's exit waited on it.
+    script = tmp_path / 'kill_mid_write.py'
+    script.write_text(_KILL_MID_WRITE.format(root=str(ROOT)))
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        out, _ = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        pytest.fail(f'the process did not exit after workers.kill:\n{out}')
+    assert proc.returncode == 0 and 'stopped' in out, out
+
+
 def test_interrupt_with_workers_stops_them_and_removes_the_output(start_executable, ros_env,
                                                                   tmp_path):
     out = tmp_path / 'out'
