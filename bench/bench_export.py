@@ -104,6 +104,27 @@ def main():
             ref = mod(*x)[0].numpy()
             res[p]['_ref'] = ref
 
+    # torch.compile (inductor, C++ codegen): the same modules, no export; needs a C++ compiler
+    # at run time, which a robot's install may lack
+    compiled_parts = {}
+    try:
+        import shutil
+        if shutil.which('g++') is None and shutil.which('c++') is None:
+            raise RuntimeError('no C++ compiler')
+        for p, (mod, x) in parts.items():
+            t = time.perf_counter()
+            cm = torch.compile(mod, dynamic=False)
+            with torch.no_grad():
+                cm(*x)
+            res[p]['_compile_s'] = time.perf_counter() - t
+            with torch.no_grad():
+                res[p]['torch.compile fp32'] = median_ms(lambda: cm(*x), n)
+                res[p]['_compile_diff'] = float(np.abs(cm(*x)[0].numpy() - res[p]['_ref']).max())
+            compiled_parts[p] = cm
+        notes.append(f'torch.compile (inductor) fp32, torch {torch.__version__}')
+    except Exception as exc:  # noqa: BLE001 - a benchmark column: report why it is missing
+        notes.append(f'torch.compile skipped: {type(exc).__name__}: {str(exc)[:200]}')
+
     try:
         import io
         import onnxruntime as ort
@@ -193,7 +214,7 @@ def main():
     label = bu.load_label(load)
 
     print(f'exported backends, 2 views 640x480 RGB-D (model input 192x144), {args.threads} thread(s) [{label}]')
-    cols = ['eager fp32', 'eager bf16', 'ONNX Runtime fp32', 'OpenVINO']
+    cols = ['eager fp32', 'eager bf16', 'torch.compile fp32', 'ONNX Runtime fp32', 'OpenVINO']
     print(f'{"part, alone (ms)":<22}' + ''.join(f'{c:>20}' for c in cols))
     for p in parts:
         print(f'{p:<22}' + ''.join(f'{res[p][c]:20.1f}' if c in res[p] else f'{"-":>20}' for c in cols))
