@@ -106,7 +106,6 @@ def main():
 
     # torch.compile (inductor, C++ codegen): the same modules, no export; needs a C++ compiler
     # at run time, which a robot's install may lack
-    compiled_parts = {}
     try:
         import shutil
         if shutil.which('g++') is None and shutil.which('c++') is None:
@@ -120,7 +119,6 @@ def main():
             with torch.no_grad():
                 res[p]['torch.compile fp32'] = median_ms(lambda: cm(*x), n)
                 res[p]['_compile_diff'] = float(np.abs(cm(*x)[0].numpy() - res[p]['_ref']).max())
-            compiled_parts[p] = cm
         notes.append(f'torch.compile (inductor) fp32, torch {torch.__version__}')
     except Exception as exc:  # noqa: BLE001 - a benchmark column: report why it is missing
         notes.append(f'torch.compile skipped: {type(exc).__name__}: {str(exc)[:200]}')
