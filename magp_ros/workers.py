@@ -106,14 +106,12 @@ def _process(wired_set):
     return result
 
 
-def kill(executor, timeout=10.0):
-    """Stop a ProcessPoolExecutor's workers now, so that the interpreter can still exit.
-
-    A worker killed while it writes a result leaves part of a message in the result pipe; the
-    executor's manager thread then waits for the rest forever, and Python's exit joins that
-    thread (a replay interrupted with Ctrl-C hung so in CI). This process holds the pipe's
-    write end too, so once the workers are gone, closing it ends the read with EOF: the
-    manager marks the pool broken and exits."""
+def _stop_workers(executor, timeout):
+    # Kill the workers; once none is left, close this process's end of the result pipe. A
+    # worker killed while it writes a result leaves part of a message in that pipe, and the
+    # executor's manager thread waits for the rest forever; this process holds the pipe's write
+    # end too, so closing it ends the read with EOF: the manager marks the pool broken (every
+    # pending future raises BrokenProcessPool) and its thread exits.
     procs = list((getattr(executor, '_processes', None) or {}).values())
     for p in procs:
         if p.is_alive():
@@ -123,7 +121,52 @@ def kill(executor, timeout=10.0):
     writer = getattr(getattr(executor, '_result_queue', None), '_writer', None)
     if writer is not None and not any(p.is_alive() for p in procs):
         writer.close()
+
+
+def kill(executor, timeout=10.0):
+    """Stop a ProcessPoolExecutor's workers now, so that the interpreter can still exit (Python's
+    exit joins the manager thread; a replay interrupted with Ctrl-C hung there in CI)."""
+    _stop_workers(executor, timeout)
     executor.shutdown(wait=False, cancel_futures=True)
+
+
+class DeathWatch:
+    """Breaks `executor` as soon as one of its workers dies on its own (killed, out of memory).
+
+    The executor sees most deaths itself, but not one while the worker writes a result: the
+    manager thread then waits for the rest of the message, the next worker to write waits for
+    the queue's lock that the dead one held, and every future waits forever (a replay whose
+    worker was killed hung so in CI). Stopping the other workers ends that wait; their futures
+    raise BrokenProcessPool as they do for the deaths the executor sees. `stop()` before the
+    workers are meant to exit."""
+
+    def __init__(self, executor, interval=0.2):
+        self._ex = executor
+        self._lock = threading.Lock()
+        self._stopped = False
+        self.died = None        # the exit code of the worker that died, once one has
+        threading.Thread(target=self._run, args=(interval,), name='magp_workers_watch',
+                         daemon=True).start()
+
+    def _run(self, interval):
+        while True:
+            time.sleep(interval)
+            with self._lock:    # stop() waits for a check in progress, so no race with it
+                if self._stopped:
+                    return
+                procs = getattr(self._ex, '_processes', None)
+                if procs is None:           # shut down
+                    return
+                dead = [p.exitcode for p in list(procs.values()) if p.exitcode is not None]
+                if dead:
+                    self.died = dead[0]
+                    self._stopped = True
+                    _stop_workers(self._ex, 10.0)
+                    return
+
+    def stop(self):
+        with self._lock:
+            self._stopped = True
 
 
 class PipelinePool:
@@ -142,6 +185,7 @@ class PipelinePool:
             max_workers=jobs, mp_context=multiprocessing.get_context('spawn'),
             initializer=_init, initargs=(params, typestore_factory, os.getpid()))
         self._ready = [self._ex.submit(_ready, 0.3) for _ in range(jobs)]
+        self._watch = DeathWatch(self._ex)
         self.ts = typestore_factory()
         self._cdr = {}   # id(message) -> (msgtype, CDR bytes) while the message lives
 
@@ -177,6 +221,7 @@ class PipelinePool:
         """Finish: wait for the workers to exit. `cancel`: the run ended early (interrupted,
         failed, a worker died), so the workers are killed instead; their results would be
         discarded, and a pool that lost a worker is not waited on."""
+        self._watch.stop()
         if cancel:
             kill(self._ex)
         else:

@@ -3,6 +3,7 @@ processes (--jobs) end with the replay however it ends, --play publishes a bag i
 graph with its timing, the sample bags re-record bit for bit, and `make demo`'s replay gives the
 figures the model card states."""
 
+import os
 import pathlib
 import signal
 import subprocess
@@ -105,6 +106,23 @@ def _room_with_workers(start_executable, ros_env, out):
     return proc, _workers(proc)
 
 
+def _run_script(path, source, timeout):
+    """(output, hung) of a Python script run with this source tree; a script that does not
+    exit in `timeout` s is killed with the workers it started (its own process group: orphaned
+    workers would hold the output pipe open). Non-zero exit of a script that ended: output."""
+    path.write_text(source.format(root=str(ROOT)))
+    proc = subprocess.Popen([sys.executable, str(path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        return out, True
+    assert proc.returncode == 0, out
+    return out, False
+
+
 _KILL_MID_WRITE = """
 import concurrent.futures, multiprocessing, sys, time
 sys.path.insert(0, {root!r})
@@ -127,17 +145,52 @@ if __name__ == '__main__':
 def test_workers_killed_while_writing_a_result_let_the_process_exit(tmp_path):
     # What hung an interrupted --jobs 2 replay in CI: a worker killed mid-result left the
     # pool's manager thread reading the rest of the message, and Python's exit waited on it.
-    script = tmp_path / 'kill_mid_write.py'
-    script.write_text(_KILL_MID_WRITE.format(root=str(ROOT)))
-    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    try:
-        out, _ = proc.communicate(timeout=60)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
+    out, hung = _run_script(tmp_path / 'kill_mid_write.py', _KILL_MID_WRITE, 60)
+    if hung:
         pytest.fail(f'the process did not exit after workers.kill:\n{out}')
-    assert proc.returncode == 0 and 'stopped' in out, out
+    assert 'stopped' in out, out
+
+
+_WORKER_DIES_MID_WRITE = """
+import concurrent.futures, multiprocessing, os, signal, sys, time
+sys.path.insert(0, {root!r})
+from magp_ros import workers
+
+def result(n):
+    return b'x' * n       # a few dozen MB: the kill lands while a worker writes one
+
+if __name__ == '__main__':
+    for trial in range(6):
+        ex = concurrent.futures.ProcessPoolExecutor(
+            2, mp_context=multiprocessing.get_context('spawn'))
+        watch = workers.DeathWatch(ex, interval=0.05)
+        futures = [ex.submit(result, 50_000_000) for _ in range(8)]
+        futures[0].result()
+        time.sleep(0.002 * (1 + trial // 2))
+        os.kill(list(ex._processes.values())[trial % 2].pid, signal.SIGKILL)
+        errors = set()
+        for f in futures:
+            try:
+                f.result()
+            except Exception as exc:
+                errors.add(type(exc).__name__)
+        print('trial', trial, sorted(errors), flush=True)
+        ex.shutdown()
+    print('exited', flush=True)
+"""
+
+
+def test_a_worker_killed_while_writing_a_result_breaks_the_pool(tmp_path):
+    # What hung a --jobs 2 replay whose worker was killed, in CI: the dead worker held the
+    # result queue's lock in mid-message, so neither the executor's manager nor the other
+    # worker could go on. Without DeathWatch about half of these trials hang.
+    out, hung = _run_script(tmp_path / 'worker_dies_mid_write.py', _WORKER_DIES_MID_WRITE, 90)
+    if hung:
+        pytest.fail(f'futures of a pool whose worker died mid-write never finished:\n{out}')
+    assert 'exited' in out, out
+    trials = [line for line in out.splitlines() if line.startswith('trial')]
+    assert len(trials) == 6, out
+    assert all(line.endswith("['BrokenProcessPool']") for line in trials), out
 
 
 def test_interrupt_with_workers_stops_them_and_removes_the_output(start_executable, ros_env,
