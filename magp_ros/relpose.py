@@ -42,7 +42,7 @@ RATIO = 0.85
 def features(rgb):
     """uint8 RGB or grey -> (keypoints (N,2), RootSIFT (N,128)) at full resolution, with 5
     octave layers (more matches across wide baselines than 3)."""
-    return triangulate.features(rgb, nfeatures=4000, layers=5, max_side=None)
+    return triangulate.features(rgb, nfeatures=4000, layers=5, max_side=None, denoise=False)
 
 
 def match(d0, d1, ratio=RATIO):
@@ -455,5 +455,5 @@ def relative_pose(rgb0, rgb1, depth0=None, depth1=None, K0=None, K1=None, feats=
         out = pose_from_points(p1, p0, np.asarray(depth1, np.float32), shapes[::-1], K1, K0)
         if out is not None and out["reliable"]:
             return _swapped(out)
-    greys = [triangulate.grey_image(x, None)[0] for x in (rgb0, rgb1)]
+    greys = [triangulate.grey_image(x, None, denoise=False)[0] for x in (rgb0, rgb1)]
     return pose_from_images(p0, p1, shapes, greys, K0, K1)

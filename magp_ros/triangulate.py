@@ -39,11 +39,11 @@ N_FEATURES = 8000       # many weak features: the low-contrast floors and walls 
 CONTRAST = 0.002        # (0.02 -> 0.002 took image+camera delta<1.25 from 0.54 to 0.67)
 
 
-def features(rgb, nfeatures=N_FEATURES, layers=3, max_side=MAX_SIDE):
+def features(rgb, nfeatures=N_FEATURES, layers=3, max_side=MAX_SIDE, denoise=True):
     """uint8 RGB (H,W,3) or grey -> (keypoints (N,2) float64 in input pixels, RootSIFT
     descriptors (N,128) float32), found on the image downscaled to `max_side` (None: as it is).
     Empty arrays when the image has no texture."""
-    grey, f = grey_image(rgb, max_side)
+    grey, f = grey_image(rgb, max_side, denoise)
     sift = cv2.SIFT_create(nfeatures=nfeatures, nOctaveLayers=layers, contrastThreshold=CONTRAST)
     kp, desc = sift.detectAndCompute(grey, None)
     if desc is None or len(kp) == 0:
@@ -252,14 +252,54 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
     return best
 
 
-def grey_image(rgb, max_side=MAX_SIDE):
+def sensor_noise(rgb):
+    """Std of the sensor noise of a uint8 RGB image, grey levels per channel (0 for grey).
+
+    Texture, edges and shading reach every channel together; sensor noise is drawn for each
+    on its own. So each channel's fine-scale response (a second-derivative filter) is predicted
+    from the other two by least squares, and the spread of what is left is the noise (robust
+    median, the filter's and the fit's gains divided out). On rendered views this gives
+    0.15-0.58 clean and 1.99-2.46 with noise of std 2, where the grey image's own
+    fine-scale response could not tell heavy clean texture from noise. Noise that the
+    camera's demosaicing has spread across the channels is underestimated, erring towards
+    no smoothing."""
+    if rgb.ndim != 3 or rgb.shape[2] < 3 or min(rgb.shape[:2]) < 8:
+        return 0.0
+    r = np.stack([cv2.filter2D(np.ascontiguousarray(rgb[..., c], np.float32), -1, _NOISE_FILTER)
+                  [1:-1:2, 1:-1:2].ravel() for c in range(3)], 1)            # (N,3), every 2nd pixel
+    sigma = np.inf
+    for c in range(3):
+        others = r[:, [k for k in range(3) if k != c]]
+        coef = np.linalg.lstsq(others, r[:, c], rcond=None)[0]
+        left = r[:, c] - others @ coef
+        sigma = min(sigma, float(np.median(np.abs(left))) * 1.4826 / np.sqrt(1.0 + coef @ coef))
+    return sigma
+
+
+_NOISE_FILTER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32) / 6.0   # unit gain on white noise
+DENOISE_SIGMA = 1.5     # sensor noise (per channel, at the grey image's scale) above which the
+DENOISE_BLUR = 0.8      # grey image is smoothed with this Gaussian sigma (px): see grey_image
+
+
+def grey_image(rgb, max_side=MAX_SIDE, denoise=True):
     """Grey uint8 image downscaled to `max_side` on its long side (None: as it is), and the
-    scale factor: what features are found on and matches are checked on."""
+    scale factor: what features are found on and matches are checked on.
+
+    `denoise`: smoothed where the sensor noise left after downscaling (`sensor_noise` times
+    the scale) is above DENOISE_SIGMA. With noise, SIFT's low contrast threshold takes noise
+    extrema for keypoints and the ZNCC check fails on low-contrast texture. On 80 validation
+    scenes (320x240) with noise of std 2 image+camera delta<1.25 went 0.633 -> 0.657; with
+    std 1 smoothing gave image+camera 0.652 -> 0.662 but image-only depth 0.583 -> 0.573, so
+    the threshold lies between; clean images lose detail to it (0.698 -> 0.683, session 12)
+    and are left alone. Image-only pose estimation (`relpose`) passes False: its rotations
+    got worse when smoothed (noise std 2: 7.9° -> 8.5° median)."""
     h, w = rgb.shape[:2]
     f = min(1.0, max_side / max(h, w)) if max_side else 1.0
     g = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     if f < 1.0:
         g = cv2.resize(g, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
+    if denoise and sensor_noise(rgb) * f > DENOISE_SIGMA:
+        g = cv2.GaussianBlur(g, (0, 0), DENOISE_BLUR)
     return g, f
 
 

@@ -218,3 +218,27 @@ def test_image_only_views_posed_by_matching_get_triangulated_structure():
         assert abs(np.median(o["depth"]) / np.median(first) - 1) < 1e-3
         gain.append(_aligned_delta(o["depth"], s["depth"]) - _aligned_delta(first, s["depth"]))
     assert np.mean(gain) > 0.1, gain
+
+
+def test_sensor_noise_is_told_from_texture():
+    """The noise estimate reads what the colour channels do not share: heavy clean texture
+    stays near 0, noise of std 2 per channel reads about 2, a grey image 0."""
+    clean, noisy = [], []
+    for i in range(8):
+        clean += [tri.sensor_noise(x) for x in ev.heldout_scene(i)["rgb"]]
+        noisy += [tri.sensor_noise(x) for x in ev.heldout_scene(i, rgb_noise=2.0)["rgb"]]
+    assert max(clean) < 0.7, clean
+    assert 1.8 < min(noisy) and max(noisy) < 2.6, noisy
+    grey = np.repeat(ev.heldout_scene(0, rgb_noise=2.0)["rgb"][0][..., :1], 3, axis=2)
+    assert tri.sensor_noise(grey) < 0.1
+
+
+def test_only_noisy_views_are_smoothed_for_matching():
+    s, n = ev.heldout_scene(3), ev.heldout_scene(3, rgb_noise=2.0)
+    plain = tri.grey_image(s["rgb"][0], denoise=False)[0]
+    np.testing.assert_array_equal(tri.grey_image(s["rgb"][0])[0], plain)
+    noisy, smoothed = (tri.grey_image(n["rgb"][0], denoise=d)[0].astype(float) for d in (False, True))
+    # the second difference, which noise dominates, falls by more than half
+    lap = lambda g: np.abs(np.diff(g, 2, axis=1)).mean()     # noqa: E731
+    assert lap(smoothed) < 0.5 * lap(noisy)
+    assert abs(smoothed.mean() - noisy.mean()) < 0.5
