@@ -259,34 +259,40 @@ def sensor_noise(rgb):
     on its own. So each channel's fine-scale response (a second-derivative filter) is predicted
     from the other two by least squares, and the spread of what is left is the noise (robust
     median, the filter's and the fit's gains divided out). On rendered views this gives
-    0.15-0.58 clean and 1.99-2.46 with noise of std 2, where the grey image's own
+    0.14-0.58 clean and 1.99-2.45 with noise of std 2, where the grey image's own
     fine-scale response could not tell heavy clean texture from noise. Noise that the
     camera's demosaicing has spread across the channels is underestimated, erring towards
     no smoothing."""
     if rgb.ndim != 3 or rgb.shape[2] < 3 or min(rgb.shape[:2]) < 8:
         return 0.0
-    r = np.stack([cv2.filter2D(np.ascontiguousarray(rgb[..., c], np.float32), -1, _NOISE_FILTER)
-                  [1:-1:2, 1:-1:2].ravel() for c in range(3)], 1)            # (N,3), every 2nd pixel
+    x = rgb.astype(np.float32)
+    h, w, s = x.shape[0] - 2, x.shape[1] - 2, NOISE_STRIDE
+    r = sum(_NOISE_FILTER[dy, dx] * x[dy:dy + h:s, dx:dx + w:s, :3]           # the filter at
+            for dy in range(3) for dx in range(3)).reshape(-1, 3)             # every s-th pixel
     sigma = np.inf
     for c in range(3):
-        others = r[:, [k for k in range(3) if k != c]]
-        coef = np.linalg.lstsq(others, r[:, c], rcond=None)[0]
-        left = r[:, c] - others @ coef
-        sigma = min(sigma, float(np.median(np.abs(left))) * 1.4826 / np.sqrt(1.0 + coef @ coef))
+        others = r[:, [k for k in range(3) if k != c]]                       # (N,2)
+        coef = np.linalg.solve(others.T @ others + 1e-6 * np.eye(2), others.T @ r[:, c])
+        left = np.abs(r[:, c] - others @ coef)
+        median = float(np.partition(left, len(left) // 2)[len(left) // 2])
+        sigma = min(sigma, median * 1.4826 / float(np.sqrt(1.0 + coef @ coef)))
     return sigma
 
 
-_NOISE_FILTER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32) / 6.0   # unit gain on white noise
-DENOISE_SIGMA = 1.5     # sensor noise (per channel, at the grey image's scale) above which the
-DENOISE_BLUR = 0.8      # grey image is smoothed with this Gaussian sigma (px): see grey_image
+# Gain 1 on white noise, so its response's spread is the noise's std.
+_NOISE_FILTER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32) / 6.0
+NOISE_STRIDE = 3        # sensor_noise reads every 3rd pixel's response: ~13k of them at 400x300
+DENOISE_SIGMA = 1.5     # sensor noise (grey levels per channel, at the grey image's scale)
+DENOISE_BLUR = 0.8      # above which the grey image gets this Gaussian blur (px): grey_image
 
 
 def grey_image(rgb, max_side=MAX_SIDE, denoise=True):
     """Grey uint8 image downscaled to `max_side` on its long side (None: as it is), and the
     scale factor: what features are found on and matches are checked on.
 
-    `denoise`: smoothed where the sensor noise left after downscaling (`sensor_noise` times
-    the scale) is above DENOISE_SIGMA. With noise, SIFT's low contrast threshold takes noise
+    `denoise`: smoothed where the sensor noise left after downscaling (`sensor_noise` of the
+    downscaled colour image; 1-3 ms) is above DENOISE_SIGMA. At 640x480, noise of std
+    2 is averaged down to 0.9 and left alone. With noise, SIFT's low contrast threshold takes noise
     extrema for keypoints and the ZNCC check fails on low-contrast texture. On 80 validation
     scenes (320x240) with noise of std 2 image+camera delta<1.25 went 0.633 -> 0.657; with
     std 1 smoothing gave image+camera 0.652 -> 0.662 but image-only depth 0.583 -> 0.573, so
@@ -298,8 +304,10 @@ def grey_image(rgb, max_side=MAX_SIDE, denoise=True):
     g = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     if f < 1.0:
         g = cv2.resize(g, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
-    if denoise and sensor_noise(rgb) * f > DENOISE_SIGMA:
-        g = cv2.GaussianBlur(g, (0, 0), DENOISE_BLUR)
+    if denoise and rgb.ndim == 3:
+        small = rgb if f >= 1.0 else cv2.resize(rgb, g.shape[::-1], interpolation=cv2.INTER_AREA)
+        if sensor_noise(small) > DENOISE_SIGMA:
+            g = cv2.GaussianBlur(g, (0, 0), DENOISE_BLUR)
     return g, f
 
 
