@@ -9,11 +9,11 @@ given poses, every textured pixel is matched along its row. Depth is then f B / 
 Reconstructor must.
 
 The pair is matched on the grey images feature matching uses (`triangulate.grey_image`,
-downscaled to 400 px on the long side). On magp_eval's stereo pairs, OpenCV's StereoSGBM
-gives depth at about two thirds of the pixels with AbsRel 0.027, where the network
-completing triangulated samples got 0.061 on the same pixels. Wide baselines (head + wrist)
-fail its fronto-parallel windows, so pairs are only taken when their optical axes are nearly
-parallel and the baseline mostly sideways.
+downscaled to 400 px on the long side), without the smoothing noisy images get there. On
+magp_eval's stereo pairs, OpenCV's StereoSGBM gives depth at about two thirds of the pixels
+with AbsRel 0.027, where the network completing triangulated samples got 0.061 on the same
+pixels. Wide baselines (head + wrist) fail its fronto-parallel windows, so pairs are only
+taken when their optical axes are nearly parallel and the baseline mostly sideways.
 """
 from __future__ import annotations
 
