@@ -144,7 +144,6 @@ class DeathWatch:
         self._ex = executor
         self._lock = threading.Lock()
         self._stopped = False
-        self.died = None        # the exit code of the worker that died, once one has
         threading.Thread(target=self._run, args=(interval,), name='magp_workers_watch',
                          daemon=True).start()
 
@@ -157,10 +156,7 @@ class DeathWatch:
                 procs = getattr(self._ex, '_processes', None)
                 if procs is None:           # shut down
                     return
-                dead = [p.exitcode for p in list(procs.values()) if p.exitcode is not None]
-                if dead:
-                    self.died = dead[0]
-                    self._stopped = True
+                if any(p.exitcode is not None for p in list(procs.values())):
                     _stop_workers(self._ex, 10.0)
                     return
 

@@ -175,6 +175,7 @@ if __name__ == '__main__':
             except Exception as exc:
                 errors.add(type(exc).__name__)
         print('trial', trial, sorted(errors), flush=True)
+        watch.stop()    # as PipelinePool.close: its thread may still be closing the pipe
         ex.shutdown()
     print('exited', flush=True)
 """
