@@ -16,7 +16,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from magp_ros.fill import depth_prior
+from magp_ros.fill import SPARSE_FRACTION, depth_prior
 from magp_ros.model import MAGP, MAGPConfig
 
 DEFAULT_RESOLUTION = 192  # model input width; height follows the aspect ratio
@@ -275,6 +275,33 @@ def rig_depth(images, K, T, D, cache=None):
     return out
 
 
+SCALE_FIELD_SIGMA = 0.04   # of the image's long side: the reach of one sample's local scale
+SCALE_FIELD_FLOOR = 1e-3   # sample weight (of its densest) below which the median scale takes over
+
+
+def locally_scaled(mono, full, samples):
+    """mono depth (H,W) times a smooth scale field that takes it to `full` at the sample
+    pixels (bool (H,W)): each pixel gets the Gaussian-weighted mean log ratio of the samples
+    around it, and pixels far from every sample their median ratio. Used where rig samples are
+    sparse (wide baselines): `full` is then the prior's extrapolation of the nearest samples
+    away from them, and the monocular shape, scaled to them, is the better guess there."""
+    import cv2
+
+    h, w = mono.shape
+    lr = np.log(np.maximum(full, 1e-12) / np.maximum(mono, 1e-12)).astype(np.float32)
+    g = float(np.median(lr[samples]))
+    m = samples.astype(np.float32)
+    # the field is smooth: built at up to 1/4 of the resolution (area sums keep the weights)
+    f = max(1, int(max(h, w) // 160))
+    small = (max(1, w // f), max(1, h // f))
+    sigma = SCALE_FIELD_SIGMA * max(small)
+    num, den = (cv2.GaussianBlur(cv2.resize(a, small, interpolation=cv2.INTER_AREA), (0, 0), sigma,
+                                 borderType=cv2.BORDER_REFLECT) for a in (m * (lr - g), m))
+    field = g + num / (den + SCALE_FIELD_FLOOR * float(den.max()) + 1e-30)
+    field = cv2.resize(field, (w, h), interpolation=cv2.INTER_LINEAR)
+    return (mono * np.exp(field)).astype(np.float32)
+
+
 STEREO_SCALE_SAMPLES = 20     # triangulated features on a stereo view that set its scale
 
 
@@ -488,6 +515,13 @@ class Reconstructor:
                 # the evidence the inputs carried, not the pass's
                 net["K"], net["cam_to_world"], net["scale_mode"] = K_out, T_out, first["scale_mode"]
                 if not (p_mask.sum() >= 2 or given_depth.any()):
+                    # sparse samples (wide baselines: not a stereo pair's dense matching) pin
+                    # the second pass only near them; elsewhere the first pass's shape, scaled
+                    # to them locally, is better (96 wide-baseline validation scenes, aligned
+                    # delta<1.25 0.533 -> 0.569; with the given cameras' samples it is worse)
+                    for i, (d, n) in extra.items():
+                        if n < SPARSE_FRACTION * d.size:
+                            net["depth"][i] = locally_scaled(first["depth"][i], net["depth"][i], np.isfinite(d))
                     # images alone: the matched translations' length is the camera head's
                     # guess; the network's depth is the better-founded guess of the scale
                     k = float(np.median(first["depth"]) / np.median(net["depth"]))

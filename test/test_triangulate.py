@@ -7,7 +7,7 @@ import pytest
 
 from magp_ros import eval as ev
 from magp_ros import triangulate as tri
-from magp_ros.reconstructor import Reconstructor, rig_depth
+from magp_ros.reconstructor import Reconstructor, locally_scaled, rig_depth
 
 
 def _scene(i):
@@ -218,6 +218,54 @@ def test_image_only_views_posed_by_matching_get_triangulated_structure():
         assert abs(np.median(o["depth"]) / np.median(first) - 1) < 1e-3
         gain.append(_aligned_delta(o["depth"], s["depth"]) - _aligned_delta(first, s["depth"]))
     assert np.mean(gain) > 0.1, gain
+
+
+def test_local_scale_keeps_the_monocular_shape_and_takes_the_samples_scale():
+    """Sparse samples on the left of a view: near them the output has their (metric) depth,
+    far from them the monocular depth's shape times the samples' median scale, and the field
+    between is smooth. A monocular depth with a drifting scale (what the network's guess away
+    from the rig's samples looks like) is corrected where samples reach."""
+    gt = ev.heldout_scene(3)["depth"][0].astype(np.float32)          # (240, 320) metres
+    h, w = gt.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    drift = np.exp(0.3 * xx / w).astype(np.float32)                   # up to 35 % off, smoothly
+    mono = 3.0 * gt * drift                                           # wrong unit, drifting scale
+    rng = np.random.default_rng(0)
+    samples = np.zeros((h, w), bool)
+    samples[rng.integers(0, h, 300), rng.integers(0, w // 3, 300)] = True
+    full = np.where(samples, gt, np.median(gt[samples]))              # the prior's crude fill
+    out = locally_scaled(mono, full, samples)
+    ratio = out / gt
+    assert np.median(np.abs(ratio[samples] - 1)) < 0.02
+    # the right third, far from every sample: mono's shape (drift included) at one scale
+    far = xx > 2 * w // 3
+    k = out[far] / mono[far]
+    assert k.std() / k.mean() < 0.01
+    # the scale there is the samples' median ratio (about 1/3, times the drift where they are)
+    assert abs(k.mean() * 3.0 - 1 / np.median(drift[samples])) < 0.03
+    # and the output is the monocular shape wherever it does not reach: no steps
+    assert np.isfinite(out).all() and (out > 0).all()
+    step = np.abs(np.diff(np.log(out / mono), axis=1))
+    assert step.max() < 0.02
+    # lengths scale with the samples
+    np.testing.assert_allclose(locally_scaled(mono, 2.0 * full, samples), 2.0 * out, rtol=1e-5)
+
+
+def test_image_only_views_with_sparse_rig_samples_keep_the_first_pass_shape():
+    """Across a wide baseline, from images alone, the views' rig samples are sparse: the
+    output is then the first pass's depth times a smooth scale field (no per-sample detail of
+    the second pass's prior), and still reports the first pass's scale."""
+    on, off = Reconstructor(num_threads=1), Reconstructor(num_threads=1, triangulate=False)
+    s = _scene(3)                                                      # head+wrist
+    assert s["rig"] == "head+wrist"
+    o = on(list(s["rgb"]))
+    assert len(o["rig_points"]) == 2 and max(o["rig_points"].values()) < 0.1 * 320 * 240, o["rig_points"]
+    first = off(list(s["rgb"]))["depth"]
+    lr = np.log(o["depth"] / first)
+    # a field of Gaussian width 0.04 x 320 px changes by a few % a pixel at most (the second
+    # pass's own depth differs from the first's by steps of 40-50 % here, at its samples)
+    assert np.abs(np.diff(lr, axis=2)).max() < 0.1 and np.abs(np.diff(lr, axis=1)).max() < 0.1
+    assert lr.std() > 0.01                                              # ...but it is not one factor
 
 
 def test_sensor_noise_is_told_from_texture():
