@@ -277,14 +277,14 @@ def rig_depth(images, K, T, D, cache=None):
 
 SCALE_FIELD_SIGMA = 0.04   # of the image's long side: the reach of one sample's local scale
 SCALE_FIELD_FLOOR = 1e-3   # sample weight (of its densest) below which the median scale takes over
+SAMPLES_REACH = (0.1, 0.15)  # of the long side: the prior is kept to this distance from a
+                             # sample, the monocular depth taken from this one
 
 
-def locally_scaled(mono, full, samples):
-    """mono depth (H,W) times a smooth scale field that takes it to `full` at the sample
-    pixels (bool (H,W)): each pixel gets the Gaussian-weighted mean log ratio of the samples
-    around it, and pixels far from every sample their median ratio. Used where rig samples are
-    sparse (wide baselines): `full` is then the prior's extrapolation of the nearest samples
-    away from them, and the monocular shape, scaled to them, is the better guess there."""
+def local_scale_field(mono, full, samples):
+    """log of the factor (H,W) that takes depth `mono` to `full` at the sample pixels
+    (bool (H,W)): each pixel's Gaussian-weighted mean log ratio of the samples around it,
+    their median far from every sample."""
     import cv2
 
     h, w = mono.shape
@@ -298,8 +298,21 @@ def locally_scaled(mono, full, samples):
     num, den = (cv2.GaussianBlur(cv2.resize(a, small, interpolation=cv2.INTER_AREA), (0, 0), sigma,
                                  borderType=cv2.BORDER_REFLECT) for a in (m * (lr - g), m))
     field = g + num / (den + SCALE_FIELD_FLOOR * float(den.max()) + 1e-30)
-    field = cv2.resize(field, (w, h), interpolation=cv2.INTER_LINEAR)
-    return (mono * np.exp(field)).astype(np.float32)
+    return cv2.resize(field, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def monocular_away_from_samples(mono, full, samples):
+    """Depth (H,W): `full` (a pass given sparse samples, bool (H,W)) near the samples, where
+    it interpolates between them as every view that sees them does; farther out, where it can
+    only extrapolate the nearest ones, the monocular depth `mono` scaled to the samples by
+    `local_scale_field`; a linear blend between SAMPLES_REACH's two distances."""
+    import cv2
+
+    near, far = (r * max(mono.shape) for r in SAMPLES_REACH)
+    dist = cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)
+    wm = np.clip((dist - near) / (far - near), 0.0, 1.0)
+    log_mono = np.log(np.maximum(mono, 1e-12)) + local_scale_field(mono, full, samples)
+    return np.exp((1 - wm) * np.log(np.maximum(full, 1e-12)) + wm * log_mono).astype(np.float32)
 
 
 STEREO_SCALE_SAMPLES = 20     # triangulated features on a stereo view that set its scale
@@ -516,12 +529,13 @@ class Reconstructor:
                 net["K"], net["cam_to_world"], net["scale_mode"] = K_out, T_out, first["scale_mode"]
                 if not (p_mask.sum() >= 2 or given_depth.any()):
                     # sparse samples (wide baselines: not a stereo pair's dense matching) pin
-                    # the second pass only near them; elsewhere the first pass's shape, scaled
-                    # to them locally, is better (96 wide-baseline validation scenes, aligned
-                    # delta<1.25 0.533 -> 0.569; with the given cameras' samples it is worse)
+                    # the second pass only near them; far from them the first pass's shape,
+                    # scaled to them, is better (96 wide-baseline validation scenes, aligned
+                    # delta<1.25 0.533 -> 0.570; with the given cameras' samples it is worse)
                     for i, (d, n) in extra.items():
                         if n < SPARSE_FRACTION * d.size:
-                            net["depth"][i] = locally_scaled(first["depth"][i], net["depth"][i], np.isfinite(d))
+                            net["depth"][i] = monocular_away_from_samples(first["depth"][i], net["depth"][i],
+                                                                          np.isfinite(d))
                     # images alone: the matched translations' length is the camera head's
                     # guess; the network's depth is the better-founded guess of the scale
                     k = float(np.median(first["depth"]) / np.median(net["depth"]))

@@ -2,12 +2,14 @@
 Checked against the synthetic ground truth: the geometry is exact, matches land on the right
 surface, and the Reconstructor's camera-only depth gets its scale from the baseline."""
 
+import cv2
 import numpy as np
 import pytest
 
 from magp_ros import eval as ev
 from magp_ros import triangulate as tri
-from magp_ros.reconstructor import Reconstructor, locally_scaled, rig_depth
+from magp_ros import reconstructor
+from magp_ros.reconstructor import Reconstructor, monocular_away_from_samples, rig_depth
 
 
 def _scene(i):
@@ -220,11 +222,11 @@ def test_image_only_views_posed_by_matching_get_triangulated_structure():
     assert np.mean(gain) > 0.1, gain
 
 
-def test_local_scale_keeps_the_monocular_shape_and_takes_the_samples_scale():
-    """Sparse samples on the left of a view: near them the output has their (metric) depth,
-    far from them the monocular depth's shape times the samples' median scale, and the field
-    between is smooth. A monocular depth with a drifting scale (what the network's guess away
-    from the rig's samples looks like) is corrected where samples reach."""
+def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
+    """Sparse samples on the left third of a view. Near them the output is the pass that was
+    given them; far from them it is the monocular depth's shape times the samples' median
+    scale. A monocular depth with a drifting scale (what the network's guess away from the
+    rig's samples looks like) is corrected where samples reach, and nothing jumps between."""
     gt = ev.heldout_scene(3)["depth"][0].astype(np.float32)          # (240, 320) metres
     h, w = gt.shape
     yy, xx = np.mgrid[0:h, 0:w]
@@ -233,39 +235,50 @@ def test_local_scale_keeps_the_monocular_shape_and_takes_the_samples_scale():
     rng = np.random.default_rng(0)
     samples = np.zeros((h, w), bool)
     samples[rng.integers(0, h, 300), rng.integers(0, w // 3, 300)] = True
-    full = np.where(samples, gt, np.median(gt[samples]))              # the prior's crude fill
-    out = locally_scaled(mono, full, samples)
-    ratio = out / gt
-    assert np.median(np.abs(ratio[samples] - 1)) < 0.02
-    # the right third, far from every sample: mono's shape (drift included) at one scale
-    far = xx > 2 * w // 3
+    full = np.where(samples, gt, np.median(gt[samples])).astype(np.float32)   # a crude prior
+    out = monocular_away_from_samples(mono, full, samples)
+    d = cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)   # px to the nearest sample
+    near = d < reconstructor.SAMPLES_REACH[0] * w - 1
+    assert near.mean() > 0.2
+    np.testing.assert_allclose(out[near], full[near], rtol=1e-6)
+    # the right third, far from every sample: mono's shape (drift included) at one scale, the
+    # samples' median ratio (about 1/3, over the drift where they are)
+    far = (xx > 2 * w // 3) & (d > reconstructor.SAMPLES_REACH[1] * w + 1)
+    assert far.mean() > 0.2
     k = out[far] / mono[far]
     assert k.std() / k.mean() < 0.01
-    # the scale there is the samples' median ratio (about 1/3, times the drift where they are)
     assert abs(k.mean() * 3.0 - 1 / np.median(drift[samples])) < 0.03
-    # and the output is the monocular shape wherever it does not reach: no steps
     assert np.isfinite(out).all() and (out > 0).all()
-    step = np.abs(np.diff(np.log(out / mono), axis=1))
-    assert step.max() < 0.02
+    # the local field follows the drift where the samples are: their own pixels come out right
+    field = reconstructor.local_scale_field(mono, full, samples)
+    assert np.median(np.abs(mono[samples] * np.exp(field[samples]) / gt[samples] - 1)) < 0.02
     # lengths scale with the samples
-    np.testing.assert_allclose(locally_scaled(mono, 2.0 * full, samples), 2.0 * out, rtol=1e-5)
+    np.testing.assert_allclose(monocular_away_from_samples(mono, 2.0 * full, samples), 2.0 * out, rtol=1e-5)
 
 
-def test_image_only_views_with_sparse_rig_samples_keep_the_first_pass_shape():
-    """Across a wide baseline, from images alone, the views' rig samples are sparse: the
-    output is then the first pass's depth times a smooth scale field (no per-sample detail of
-    the second pass's prior), and still reports the first pass's scale."""
+def test_image_only_views_with_sparse_rig_samples_take_the_first_pass_shape_far_from_them(monkeypatch):
+    """Across a wide baseline, from images alone, the views' rig samples are sparse: each
+    view's output is `monocular_away_from_samples` of the first pass (the network without rig
+    depth) and the second, rescaled to the first pass's median depth as before."""
+    calls = []
+
+    def spy(mono, full, samples):
+        out = monocular_away_from_samples(mono, full, samples)
+        calls.append((mono, samples.mean(), out))
+        return out
+
+    monkeypatch.setattr(reconstructor, "monocular_away_from_samples", spy)
     on, off = Reconstructor(num_threads=1), Reconstructor(num_threads=1, triangulate=False)
     s = _scene(3)                                                      # head+wrist
     assert s["rig"] == "head+wrist"
     o = on(list(s["rgb"]))
-    assert len(o["rig_points"]) == 2 and max(o["rig_points"].values()) < 0.1 * 320 * 240, o["rig_points"]
     first = off(list(s["rgb"]))["depth"]
-    lr = np.log(o["depth"] / first)
-    # a field of Gaussian width 0.04 x 320 px changes by a few % a pixel at most (the second
-    # pass's own depth differs from the first's by steps of 40-50 % here, at its samples)
-    assert np.abs(np.diff(lr, axis=2)).max() < 0.1 and np.abs(np.diff(lr, axis=1)).max() < 0.1
-    assert lr.std() > 0.01                                              # ...but it is not one factor
+    assert len(calls) == 2 and all(0 < f < 0.1 for _, f, _ in calls), [f for _, f, _ in calls]
+    for v, (mono, _, out) in enumerate(calls):
+        # (the first pass in the unit the passes run in, and the output rescaled: one factor each)
+        for r in (mono / first[v], o["depth"][v] / out):
+            assert r.std() / r.mean() < 1e-5
+    assert abs(np.median(o["depth"]) / np.median(first) - 1) < 1e-3
 
 
 def test_sensor_noise_is_told_from_texture():
