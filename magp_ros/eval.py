@@ -37,6 +37,8 @@ Metrics (per scene, pooling the pixels of all its views, then the mean over scen
   projects inside view j and agrees with view j's gt depth within 1 %) are paired with the
   nearest pixel of view j; the median distance |P_0 - P_j| of the predicted points, in metres.
   The same figure for the gt points (the nearest-pixel rounding floor) is reported next to it.
+  Image only: also after the one factor per scene of the aligned points (images carry no
+  scale, so the unaligned distance is in the network's guess of the unit).
 
 Baselines, same inputs, same run: nearest-neighbour fill of the given depth (OpenCV distance
 transform labels); a constant depth = median gt depth of training-like scenes (image only);
@@ -400,6 +402,10 @@ def evaluate_scene(rec, i, sample, med_depth, msea=True):
             ks = median_align(out["depth"], gt)
             _, gt_p, centres, _ = _frame_gt(sample, False)
             r["points_aligned"] = point_metrics(out["points"] * ks, gt_p, centres)
+            # images carry no scale: the distance in the gt's metres, after the same one factor
+            c = r["consistency_m"]
+            r["points_aligned_factor"] = ks
+            r["consistency_aligned_m"] = None if c is None or not np.isfinite(c) else ks * c
         rec_out["settings"][name] = r
 
     # baselines
@@ -540,6 +546,7 @@ def summarise(records):
         if "depth_aligned" in rs[0]:
             s["depth_aligned"] = _avg_metrics([r["depth_aligned"] for r in rs])
             s["points_aligned"] = _avg_metrics([r["points_aligned"] for r in rs])
+            s["consistency_aligned_m_median"] = _median([r.get("consistency_aligned_m") for r in rs])
         S["settings"][name] = s
     S["consistency_floor_m_median"] = _median([r["consistency_floor_m"] for r in records])
     bnames = sorted({k for r in records for k in r["baselines"]})
@@ -667,6 +674,8 @@ def markdown(S, meta):
           "| | all pairs: median over scenes (m) | pairs with an end lacking input depth (m) |", "|---|---|---|"]
     for n, s in st.items():
         L.append(f"| {n} | {_f(s['consistency_m_median'], 4)} | {_f(s['consistency_holes_m_median'], 4)} |")
+        if "consistency_aligned_m_median" in s:
+            L.append(f"| {n}, points aligned (one factor per scene) | {_f(s['consistency_aligned_m_median'], 4)} | n/a |")
     sg = bl.get("SGBM")
     L += ["", "## Stereo subset (rectified pairs; view 0)", ""]
     if sg:

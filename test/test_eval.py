@@ -266,6 +266,12 @@ def test_magp_eval_runs_end_to_end_and_writes_json(magp_executable, ros_env, tmp
         rels = [S["msea"][key][str(a)]["depth"]["absrel"] for a in ev.MSEA_ALPHAS]
         assert np.ptp(rels) <= 0.005 * max(rels)
     assert all(t["pass"] in (True, False) for t in S["targets"]) and len(S["targets"]) >= 8
+    # images alone carry no scale: their cross-view distance also after the aligned points' factor
+    for r in report["scenes"]:
+        im = r["settings"]["image"]
+        assert im["points_aligned_factor"] > 0
+        if im["consistency_m"] is not None:
+            assert im["consistency_aligned_m"] == pytest.approx(im["points_aligned_factor"] * im["consistency_m"], rel=1e-9)
     # the partly given 3-view rigs: one scene, every setting scored
     assert set(S["rigs"]) == {n for n, _, _ in ev.rig_settings()} and len(report["rig_scenes"]) == 1
     for name, s in S["rigs"].items():
@@ -273,6 +279,7 @@ def test_magp_eval_runs_end_to_end_and_writes_json(magp_executable, ros_env, tmp
     assert S["rigs"]["RGB-D head + 2 unposed RGB"]["rot_err_deg_median"] is not None
     text = md.read_text()
     assert text.strip() in proc.stdout                          # the same tables on stdout
+    assert "| image, points aligned (one factor per scene) |" in text
     for heading in ("## Depth (metric, all pixels)", "## Points", "## MSEA ablation", "## Rigs of 3 views", "## Targets (issue 3)"):
         assert heading in text
     assert "PASS" in text or "FAIL" in text
