@@ -550,11 +550,12 @@ class Reconstructor:
                     net["cam_to_world"] = T_out
         # the given cameras' sparse samples (wide baselines) leave most of a view to the prior's
         # extrapolation of the nearest one; far from them (POSED_REACH) a pass without them,
-        # scaled to them, is better (held-out image+camera delta<1.25 0.682 -> 0.689, 96
-        # wide-baseline validation scenes 0.598 -> 0.612) for one more network pass
+        # scaled to them, is better (96 wide-baseline validation scenes, delta<1.25 0.598 ->
+        # 0.610). That pass is given no poses: the plane sweep they start costs 2.4x the pass
+        # (640x480, 2 views: 210 against 87 ms) for 0.612
         sparse = [i for i, (d, n) in given_rig.items() if n < SPARSE_FRACTION * d.size]
         if sparse:
-            mono = self._infer(images, K_in, T_in, D_own, (h0, w0))["depth"]
+            mono = self._infer(images, K_in, [None] * v, D_own, (h0, w0))["depth"]
             for i in sparse:
                 net["depth"][i] = monocular_away_from_samples(mono[i], net["depth"][i], np.isfinite(given_rig[i][0]),
                                                               POSED_REACH)

@@ -160,7 +160,7 @@ def test_room_bag_matches_the_model_card(tmp_path, capsys):
     out = tmp_path / 'room'
     # at the model's own resolution, as the card's figures are: far from the triangulated
     # samples the depth is the network's monocular shape, which FAST's 128 px changes
-    # (Abs 0.499 -> 0.520 m)
+    # (Abs 0.484 -> 0.495 m)
     status = replay.main([str(a) for a in (ROOM, '-o', out, '--params-file', BAGS / 'room_rgb_3cam.yaml', '--eval',
                                            '-q', '-p', 'num_threads=1')])
     stdout = capsys.readouterr().out
