@@ -279,7 +279,6 @@ SCALE_FIELD_SIGMA = 0.04   # of the image's long side: the reach of one sample's
 SCALE_FIELD_FLOOR = 1e-3   # sample weight (of its densest) below which the median scale takes over
 SAMPLES_REACH = (0.1, 0.15)  # of the long side: the prior is kept to this distance from a
                              # sample, the monocular depth taken from this one
-POSED_REACH = (0.2, 0.35)    # the same for the given cameras' samples, whose prior is better
 
 
 def local_scale_field(mono, full, samples):
@@ -302,15 +301,14 @@ def local_scale_field(mono, full, samples):
     return cv2.resize(field, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
-def monocular_away_from_samples(mono, full, samples, reach=SAMPLES_REACH):
+def monocular_away_from_samples(mono, full, samples):
     """Depth (H,W): `full` (a pass given sparse samples, bool (H,W)) near the samples, where
     it interpolates between them as every view that sees them does; farther out, where it can
     only extrapolate the nearest ones, the monocular depth `mono` scaled to the samples by
-    `local_scale_field`; a linear blend between `reach`'s two distances (fractions of the
-    long side)."""
+    `local_scale_field`; a linear blend between SAMPLES_REACH's two distances."""
     import cv2
 
-    near, far = (r * max(mono.shape) for r in reach)
+    near, far = (r * max(mono.shape) for r in SAMPLES_REACH)
     dist = cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)
     wm = np.clip((dist - near) / (far - near), 0.0, 1.0)
     log_mono = np.log(np.maximum(mono, 1e-12)) + local_scale_field(mono, full, samples)
@@ -510,11 +508,9 @@ class Reconstructor:
         p_mask = np.array([t is not None for t in T_in])
         rig_points = {}
         tri_cache = {}      # features and grey images, shared by both rig triangulations
-        D_own = list(D_in)
         if self.triangulate:
             rig_points = rig_depth(images, K_in, T_in, D_in, cache=tri_cache)
             D_in = [rig_points[i][0] if i in rig_points else D_in[i] for i in range(v)]
-        given_rig = dict(rig_points)    # from the given cameras (matched views are added below)
         net = self._infer(images, K_in, T_in, D_in, (h0, w0))
         K_out, T_out, ref = net["K"], net["cam_to_world"], net["ref"]
         matched = self._poses_from_matches(images, K_in, T_in, D_in, K_out, T_out, ref) if self.relpose else {}
@@ -548,17 +544,6 @@ class Reconstructor:
                     rel[:, :3, 3] *= k
                     T_out = T_out[ref] @ rel
                     net["cam_to_world"] = T_out
-        # the given cameras' sparse samples (wide baselines) leave most of a view to the prior's
-        # extrapolation of the nearest one; far from them (POSED_REACH) a pass without them,
-        # scaled to them, is better (96 wide-baseline validation scenes, delta<1.25 0.598 ->
-        # 0.610). That pass is given no poses: the plane sweep they start costs 2.4x the pass
-        # (640x480, 2 views: 210 against 87 ms) for 0.612
-        sparse = [i for i, (d, n) in given_rig.items() if n < SPARSE_FRACTION * d.size]
-        if sparse:
-            mono = self._infer(images, K_in, [None] * v, D_own, (h0, w0))["depth"]
-            for i in sparse:
-                net["depth"][i] = monocular_away_from_samples(mono[i], net["depth"][i], np.isfinite(given_rig[i][0]),
-                                                              POSED_REACH)
         # back to metres; given inputs come back exactly as given
         depth_out = net["depth"] * np.float32(unit)
         T_out = T_out.copy()

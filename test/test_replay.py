@@ -158,12 +158,7 @@ def test_room_bag_matches_the_model_card(tmp_path, capsys):
     from test_replay_process import assert_card_figures
 
     out = tmp_path / 'room'
-    # at the model's own resolution, as the card's figures are: far from the triangulated
-    # samples the depth is the network's monocular shape, which FAST's 128 px changes
-    # (Abs 0.484 -> 0.495 m)
-    status = replay.main([str(a) for a in (ROOM, '-o', out, '--params-file', BAGS / 'room_rgb_3cam.yaml', '--eval',
-                                           '-q', '-p', 'num_threads=1')])
-    stdout = capsys.readouterr().out
+    status, stdout, _ = run(capsys, ROOM, '-o', out, '--params-file', BAGS / 'room_rgb_3cam.yaml', '--eval')
     assert status == 0, stdout
     got = json.loads((tmp_path / 'room.eval.json').read_text())
     assert got['sets_evaluated'] == 12

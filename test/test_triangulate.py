@@ -281,28 +281,6 @@ def test_image_only_views_with_sparse_rig_samples_take_the_first_pass_shape_far_
     assert abs(np.median(o["depth"]) / np.median(first) - 1) < 1e-3
 
 
-def test_posed_views_with_sparse_rig_samples_take_a_pass_without_them_far_from_them(monkeypatch):
-    """Two given cameras across a wide baseline, no depth: the views' triangulated samples are
-    sparse, so far from them (POSED_REACH) each view's depth is a network pass without them,
-    scaled to them; near them it stays the pass given them. Given cameras stay exact."""
-    calls = []
-
-    def spy(mono, full, samples, reach=reconstructor.SAMPLES_REACH):
-        out = monocular_away_from_samples(mono, full, samples, reach)
-        calls.append((reach, samples.mean(), out))
-        return out
-
-    monkeypatch.setattr(reconstructor, "monocular_away_from_samples", spy)
-    s = _scene(3)                                                      # head+wrist
-    o = Reconstructor(num_threads=1)(list(s["rgb"]), K=list(s["K"]), cam_to_world=list(s["cam_to_world"]))
-    assert len(calls) == 2 and all(r == reconstructor.POSED_REACH and 0 < f < 0.1 for r, f, _ in calls), calls
-    for v, (_, _, out) in enumerate(calls):
-        np.testing.assert_allclose(o["depth"][v], out * (o["depth"][v].mean() / out.mean()), rtol=1e-5)
-        np.testing.assert_array_equal(o["cam_to_world"][v], s["cam_to_world"][v])
-    # still metric: the scale comes from the given baseline
-    assert abs(np.median(o["depth"] / s["depth"]) - 1) < 0.02
-
-
 def test_sensor_noise_is_told_from_texture():
     """The noise estimate reads what the colour channels do not share: heavy clean texture
     stays near 0, noise of std 2 per channel reads about 2, a grey image 0."""
