@@ -531,7 +531,8 @@ class Reconstructor:
                     # sparse samples (wide baselines: not a stereo pair's dense matching) pin
                     # the second pass only near them; far from them the first pass's shape,
                     # scaled to them, is better (96 wide-baseline validation scenes, aligned
-                    # delta<1.25 0.533 -> 0.570; with the given cameras' samples it is worse)
+                    # delta<1.25 0.533 -> 0.570; for the given cameras' samples it needs one
+                    # more pass for a few thousandths: MODEL_CARD, known problem 1)
                     for i, (d, n) in extra.items():
                         if n < SPARSE_FRACTION * d.size:
                             net["depth"][i] = monocular_away_from_samples(first["depth"][i], net["depth"][i],
