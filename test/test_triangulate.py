@@ -229,7 +229,7 @@ def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
     rig's samples looks like) is corrected where samples reach, and nothing jumps between."""
     gt = ev.heldout_scene(3)["depth"][0].astype(np.float32)          # (240, 320) metres
     h, w = gt.shape
-    yy, xx = np.mgrid[0:h, 0:w]
+    _, xx = np.mgrid[0:h, 0:w]
     drift = np.exp(0.3 * xx / w).astype(np.float32)                   # up to 35 % off, smoothly
     mono = 3.0 * gt * drift                                           # wrong unit, drifting scale
     rng = np.random.default_rng(0)
