@@ -2,7 +2,7 @@
 # make demo  - set up likewise, then run the replay on the shipped sample bag
 # make bench - set up likewise, then run the benchmarks (bench/run_all.py)
 # make soak  - set up likewise, then soak magp_node for 20 min (SOAK_ARGS="--minutes 5" for less)
-# make weights - retrain the shipped model from scratch (three phases, ~3.5 h on 2 cores)
+# make weights - retrain the shipped weights from scratch (~3.5 h on 2 cores, then ~55 min)
 #
 # The venv is the install prefix: pip installs the package into it for real
 # (not editable) each run, so .venv holds share/ament_index/.../magp_ros,
@@ -65,7 +65,8 @@ SOAK_ARGS ?=
 soak: install
 	$(PY) bench/soak.py $(SOAK_ARGS)
 
-# Reproduce the shipped weights: the three phases they were trained in (about 3.5 h on 2 cores).
+# Reproduce the shipped weights: the network's three phases (about 3.5 h on 2 cores), then the
+# monocular shape prior (magp_ros/mono.py; about 55 min on one core).
 # Phase 3 starts from phase 2's weights with a fresh optimiser; its first 400 steps ran with
 # a 2600-step schedule, the rest with 2100 (the run was resized to fit its time budget).
 WEIGHTS_RUN ?= runs/magp
@@ -77,6 +78,8 @@ weights: install
 		--init $(WEIGHTS_RUN)/magp.safetensors --steps 2600 --stop-step 400
 	$(VENV)/lib/magp_ros/magp_train --config magp_ros/weights/train_phase3.yaml --out $(WEIGHTS_RUN)/phase3 \
 		--resume $(WEIGHTS_RUN)/phase3/last.pt --stop-step 1600 --export $(WEIGHTS_RUN)/phase3/magp.safetensors
+	$(VENV)/lib/magp_ros/magp_train_mono --out $(WEIGHTS_RUN)/mono --steps 3000 --threads 1 \
+		--export $(WEIGHTS_RUN)/mono/mono.safetensors
 
 clean:
 	rm -rf build/lib build/bdist.* build/pip_launchers magp_ros.egg-info

@@ -396,7 +396,7 @@ class Reconstructor:
     sweep and all geometry stay float32; magp_eval's figures are the same to 4 digits)."""
 
     def __init__(self, weights=None, device="cpu", resolution=None, num_threads=None, bf16=None,
-                 triangulate=True, relpose=True):
+                 triangulate=True, relpose=True, mono=None):
         if num_threads:
             torch.set_num_threads(int(num_threads))
         self.device = torch.device(device)
@@ -424,6 +424,13 @@ class Reconstructor:
         self._pool, self._pool_pid = None, None
         self.triangulate = bool(triangulate)
         self.relpose = bool(relpose)
+        # the monocular shape prior: weights path, None (shipped, if present) or False (none)
+        if mono is False:
+            self.mono = None
+        else:
+            from magp_ros.mono import load_mono
+
+            self.mono = load_mono(mono)
         w, h = self.model_size(4 / 3)
         self.input_size = (w, h)
         self.token_dim = cfg.dim + 4          # learned features + (x, y, z, depth) in metres
@@ -513,6 +520,11 @@ class Reconstructor:
             D_in = [rig_points[i][0] if i in rig_points else D_in[i] for i in range(v)]
         net = self._infer(images, K_in, T_in, D_in, (h0, w0))
         K_out, T_out, ref = net["K"], net["cam_to_world"], net["ref"]
+        # the shape prior's depth for the views without depth whose samples are sparse or absent
+        sparse = [i for i in range(v) if D_given[i] is None
+                  and (i not in rig_points or rig_points[i][1] < SPARSE_FRACTION * h0 * w0)]
+        shape = self._monocular_shape(images, net["depth"], sparse)
+        first = net
         matched = self._poses_from_matches(images, K_in, T_in, D_in, K_out, T_out, ref) if self.relpose else {}
         if self.triangulate and matched:
             # views posed by matching can be triangulated like a given rig (in the unit of the
@@ -523,28 +535,30 @@ class Reconstructor:
             if extra:
                 rig_points.update(extra)
                 D_in = [extra[i][0] if i in extra else D_in[i] for i in range(v)]
-                first = net
                 net = self._infer(images, K_in, T_in, D_in, (h0, w0))
                 # the evidence the inputs carried, not the pass's
                 net["K"], net["cam_to_world"], net["scale_mode"] = K_out, T_out, first["scale_mode"]
-                if not (p_mask.sum() >= 2 or given_depth.any()):
-                    # sparse samples (wide baselines: not a stereo pair's dense matching) pin
-                    # the second pass only near them; far from them the first pass's shape,
-                    # scaled to them, is better (96 wide-baseline validation scenes, aligned
-                    # delta<1.25 0.533 -> 0.570; for the given cameras' samples it needs one
-                    # more pass for a few thousandths: MODEL_CARD, known problem 1)
-                    for i, (d, n) in extra.items():
-                        if n < SPARSE_FRACTION * d.size:
-                            net["depth"][i] = monocular_away_from_samples(first["depth"][i], net["depth"][i],
-                                                                          np.isfinite(d))
-                    # images alone: the matched translations' length is the camera head's
-                    # guess; the network's depth is the better-founded guess of the scale
-                    k = float(np.median(first["depth"]) / np.median(net["depth"]))
-                    net["depth"] = net["depth"] * np.float32(k)
-                    rel = np.linalg.inv(T_out[ref]) @ T_out            # about the reference view
-                    rel[:, :3, 3] *= k
-                    T_out = T_out[ref] @ rel
-                    net["cam_to_world"] = T_out
+        # Sparse samples (wide baselines: not a stereo pair's dense matching) pin the network
+        # only near them; farther out it extrapolates the nearest ones, and the shape prior,
+        # scaled to the samples around, is better. Views without samples take the prior's
+        # shape whole, at the network's median depth. Without a prior, from images alone, the
+        # first pass's shape stands in (MODEL_CARD, "Monocular shape prior").
+        if not shape and first is not net and not (p_mask.sum() >= 2 or given_depth.any()):
+            shape = {i: first["depth"][i] for i in sparse if i in rig_points}
+        for i, mono in shape.items():
+            if i not in rig_points:
+                net["depth"][i] = mono
+            elif rig_points[i][1] < SPARSE_FRACTION * h0 * w0:
+                net["depth"][i] = monocular_away_from_samples(mono, net["depth"][i], np.isfinite(rig_points[i][0]))
+        if first is not net and not (p_mask.sum() >= 2 or given_depth.any()):
+            # images alone: the matched translations' length is the camera head's guess; the
+            # network's depth is the better-founded guess of the scale (as one pass would give it)
+            guess = np.stack([shape[i] if i in shape else first["depth"][i] for i in range(v)])
+            k = float(np.median(guess) / np.median(net["depth"]))
+            net["depth"] = net["depth"] * np.float32(k)
+            rel = np.linalg.inv(T_out[ref]) @ T_out            # about the reference view
+            rel[:, :3, 3] *= k
+            T_out = T_out[ref] @ rel
         # back to metres; given inputs come back exactly as given
         depth_out = net["depth"] * np.float32(unit)
         T_out = T_out.copy()
@@ -672,6 +686,16 @@ class Reconstructor:
         T_out = np.stack([T_in[i] if T_in[i] is not None else T_ref @ T_pred[i] for i in range(v)])
         return {"depth": depth_out, "conf": conf, "K": K_out, "cam_to_world": T_out, "ref": ref,
                 "tokens": out["tokens"].float()[0].cpu().numpy(), "scale": s, "scale_mode": int(out["scale_mode"][0])}
+
+    def _monocular_shape(self, images, depth, views):
+        """{view: depth (H,W)} for `views`: the shape prior's (`magp_ros.mono`) at the median
+        of the network's depth `depth` (V,H,W), its guess of the unit; {} without a shape prior."""
+        if self.mono is None or not views:
+            return {}
+        from magp_ros.mono import relative_depth
+
+        rel = relative_depth(self.mono, [images[i] for i in views])
+        return {i: rel[k] * np.float32(np.median(depth[i])) for k, i in enumerate(views)}
 
     @staticmethod
     def _poses_from_matches(images, K_in, T_in, D, K_out, T_out, ref):
