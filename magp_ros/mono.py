@@ -7,7 +7,7 @@ pass, 0.511 for a constant and 0.514 for the mean training depth map (MODEL_CARD
 shape prior"). Sixteen-pixel patch tokens trained mostly to carry metric inputs leave little
 for perspective cues; a convolutional net at full resolution learns them (floors and tables
 receding, box faces, occlusion edges) from the same synthetic scenes in under an hour on
-2 cores. It has no unit: the Reconstructor scales it to metric evidence (triangulated samples,
+one core. It has no unit: the Reconstructor scales it to metric evidence (triangulated samples,
 the network's depth) and uses it only where that evidence does not reach.
 
     net = load_mono()                                  # shipped weights, or None when absent

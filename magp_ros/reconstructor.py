@@ -392,6 +392,9 @@ class Reconstructor:
     to the network alone.
     `relpose`: give views without extrinsics the pose found from matched features
     (`magp_ros.relpose`) where it is well supported; False keeps the camera head's.
+    `mono`: the monocular shape prior (`magp_ros.mono`) for views without depth, far from
+    sparse samples and where there are none: a weights path, None (shipped, if present) or
+    False (the network's depth there).
     `bf16`: autocast the network to bfloat16 (None: where the CPU has native bf16; the plane
     sweep and all geometry stay float32; magp_eval's figures are the same to 4 digits)."""
 
@@ -424,7 +427,6 @@ class Reconstructor:
         self._pool, self._pool_pid = None, None
         self.triangulate = bool(triangulate)
         self.relpose = bool(relpose)
-        # the monocular shape prior: weights path, None (shipped, if present) or False (none)
         if mono is False:
             self.mono = None
         else:
