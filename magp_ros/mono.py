@@ -94,17 +94,6 @@ def model_size(cfg: MonoConfig, aspect):
     return w, max(m, int(round(cfg.width / aspect / m)) * m)
 
 
-def save_mono(net, path, meta=None):
-    """safetensors with the config in the metadata; written beside and renamed (atomic)."""
-    from safetensors.torch import save_file
-
-    tmp = path + ".tmp"
-    sd = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
-    save_file(sd, tmp, metadata={"config": json.dumps(net.cfg.to_dict()), **{k: str(v) for k, v in (meta or {}).items()}})
-    os.chmod(tmp, 0o644)                 # (safetensors creates it private; weights are shipped)
-    os.replace(tmp, path)
-
-
 def load_mono(path=None):
     """The shape prior from a safetensors file (default: shipped), in eval mode; None when the
     default file is absent. A given path that is missing or does not fit raises WeightsError."""

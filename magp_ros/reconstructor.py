@@ -545,16 +545,18 @@ class Reconstructor:
         # scaled to the samples around, is better. Views without samples take the prior's
         # shape whole, at the network's median depth. Without a prior, from images alone, the
         # first pass's shape stands in (MODEL_CARD, "Monocular shape prior").
-        if not shape and first is not net and not (p_mask.sum() >= 2 or given_depth.any()):
+        images_alone_twice = first is not net and not (p_mask.sum() >= 2 or given_depth.any())
+        if not shape and images_alone_twice:
             shape = {i: first["depth"][i] for i in sparse if i in rig_points}
         for i, mono in shape.items():
             if i not in rig_points:
                 net["depth"][i] = mono
             elif rig_points[i][1] < SPARSE_FRACTION * h0 * w0:
                 net["depth"][i] = monocular_away_from_samples(mono, net["depth"][i], np.isfinite(rig_points[i][0]))
-        if first is not net and not (p_mask.sum() >= 2 or given_depth.any()):
-            # images alone: the matched translations' length is the camera head's guess; the
-            # network's depth is the better-founded guess of the scale (as one pass would give it)
+        if images_alone_twice:
+            # a second pass from images alone: the matched translations' length is the camera
+            # head's guess; the network's depth is the better-founded guess of the scale (as
+            # one pass would give it)
             guess = np.stack([shape[i] if i in shape else first["depth"][i] for i in range(v)])
             k = float(np.median(guess) / np.median(net["depth"]))
             net["depth"] = net["depth"] * np.float32(k)

@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from magp_ros.model import MAGP, MAGPConfig, SCALE_MU
+from magp_ros.weights import save_state
 
 
 @dataclass
@@ -252,16 +253,6 @@ def _on_cpu(state):
     return state
 
 
-def save_weights(model, path, meta):
-    """Shipped weights: safetensors with the config in the metadata; atomic rename."""
-    from safetensors.torch import save_file
-
-    tmp = path + ".tmp"
-    sd = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    save_file(sd, tmp, metadata={"config": json.dumps(model.cfg.to_dict()), **{k: str(v) for k, v in meta.items()}})
-    os.replace(tmp, path)
-
-
 def lr_at(cfg: TrainConfig, step, progress=None):
     """Linear warm-up, then a cosine to 0 over `progress` (default: step / cfg.steps)."""
     progress = step / cfg.steps if progress is None else progress
@@ -318,7 +309,7 @@ def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, ex
         torch.save(ck, os.path.join(out_dir, "last.pt.tmp"))
         os.replace(os.path.join(out_dir, "last.pt.tmp"), os.path.join(out_dir, "last.pt"))
         if export:
-            save_weights(model, export, {"steps": step, "wall_s": round(wall), "train_config": json.dumps(asdict(cfg))})
+            save_state(model, export, {"steps": step, "wall_s": round(wall), "train_config": json.dumps(asdict(cfg))})
 
     for batch in loader:
         if dev.type != "cpu":

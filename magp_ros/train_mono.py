@@ -18,7 +18,8 @@ import time
 import numpy as np
 import torch
 
-from magp_ros.mono import MonoConfig, MonoDepth, model_size, save_mono, scale_free_loss
+from magp_ros.mono import MonoConfig, MonoDepth, model_size, scale_free_loss
+from magp_ros.weights import save_state
 
 TRAIN_SEED0 = 20_000_000     # apart from MAGP's training seeds, the probe's (2e9+) and magp_eval's (2^32+)
 
@@ -100,7 +101,7 @@ def train(out_dir, steps, scenes_per_step, lr, cfg, export=None, resume=None, ev
         if step % every == 0 or last:
             _save_checkpoint(os.path.join(out_dir, "last.pt"), net, opt, step)
             if export:
-                save_mono(net.eval(), export, {"steps": step, "of_steps": steps, "scenes_per_step": scenes_per_step,
+                save_state(net.eval(), export, {"steps": step, "of_steps": steps, "scenes_per_step": scenes_per_step,
                                                "lr": lr, "train_seed0": TRAIN_SEED0})
                 net.train()
         if last:

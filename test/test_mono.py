@@ -10,7 +10,7 @@ import torch
 from magp_ros import eval as ev
 from magp_ros import mono
 from magp_ros.reconstructor import Reconstructor
-from magp_ros.weights import WeightsError
+from magp_ros.weights import WeightsError, save_state
 
 
 def _aligned_d125(d, gt):
@@ -37,7 +37,7 @@ def test_shipped_prior_loads_and_reads_shape_better_than_a_constant():
 def test_weights_that_do_not_fit_are_refused(tmp_path):
     small = mono.MonoDepth(mono.MonoConfig(widths=(8, 16)))
     path = str(tmp_path / "m.safetensors")
-    mono.save_mono(small, path)
+    save_state(small, path)
     assert mono.load_mono(path).cfg.widths == (8, 16)           # its own config: loads
     from safetensors.torch import save_file
 

@@ -1,4 +1,4 @@
-"""Shipped MAGP weights (safetensors, config in the file's metadata) and their loader.
+"""Shipped MAGP weights (safetensors, config in the file's metadata): their loader and writer.
 
 Weights are read only as safetensors: a header of tensor shapes and dtypes, then raw numbers,
 so loading a file cannot run code (unlike pickle / torch.load). Before any tensor is used it
@@ -88,3 +88,15 @@ def load_state(path=None):
         raise _not_safetensors(path, exc) from None
     check_state(state, expected, path)
     return state, cfg_d, meta
+
+
+def save_state(model, path, meta=None):
+    """Write `model`'s tensors as safetensors with its config (`model.cfg.to_dict()`) and `meta`
+    in the metadata, beside `path` and renamed onto it, so a reader never sees half a file."""
+    from safetensors.torch import save_file
+
+    tmp = path + ".tmp"
+    sd = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    save_file(sd, tmp, metadata={"config": json.dumps(model.cfg.to_dict()),
+                                 **{k: str(v) for k, v in (meta or {}).items()}})
+    os.replace(tmp, path)
