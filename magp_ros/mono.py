@@ -15,7 +15,6 @@ the network's depth) and uses it only where that evidence does not reach.
 """
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import asdict, dataclass
 
@@ -97,25 +96,13 @@ def model_size(cfg: MonoConfig, aspect):
 def load_mono(path=None):
     """The shape prior from a safetensors file (default: shipped), in eval mode; None when the
     default file is absent. A given path that is missing or does not fit raises WeightsError."""
-    from safetensors import SafetensorError, safe_open
+    from magp_ros.weights import load_state
 
-    from magp_ros.weights import WeightsError, check_state
-
-    explicit = path is not None
-    path = path or DEFAULT_MONO_WEIGHTS
-    if not os.path.isfile(path):
-        if explicit:
-            raise WeightsError(f"monocular prior weights not found: {path}")
+    if path is None and not os.path.isfile(DEFAULT_MONO_WEIGHTS):
         return None
-    try:
-        with safe_open(path, framework="pt") as f:
-            meta = f.metadata() or {}
-            cfg = MonoConfig.from_dict(json.loads(meta.get("config", "{}")))
-            state = {k: f.get_tensor(k) for k in f.keys()}
-    except (SafetensorError, ValueError, TypeError) as exc:
-        raise WeightsError(f"{path}: not a monocular prior weights file ({exc})") from None
-    net = MonoDepth(cfg)
-    check_state(state, {k: (tuple(v.shape), v.dtype) for k, v in net.state_dict().items()}, path)
+    state, cfg_d, _ = load_state(path or DEFAULT_MONO_WEIGHTS, lambda d: MonoDepth(MonoConfig.from_dict(d)),
+                                 "monocular prior", "train it with `magp_train_mono`")
+    net = MonoDepth(MonoConfig.from_dict(cfg_d))
     net.load_state_dict(state)
     # for inference: batch norm folded into its convolution, maps channels-last (2 views at
     # 128x96, one thread: 48 -> 33 ms; same outputs to 1e-5)

@@ -1255,9 +1255,10 @@ def replay(args):
             if bar is not None:
                 bar.close()
             out.abort()
-            _warn(f'magp_replay: a worker process died (its error, if it had one, is above; '
-                  f'killed, or out of memory? --jobs 1 runs without workers); removed the '
-                  f'incomplete output {out.tmp}')
+            cause = pool.death_cause() if pool is not None else ''
+            how = (f'{cause}; ' if cause else '') + ('out of memory? ' if 'SIGKILL' in cause else '')
+            _warn(f'magp_replay: a worker process died ({how}its error, if it had one, is above; '
+                  f'--jobs 1 runs without workers); removed the incomplete output {out.tmp}')
             return EXIT_DAMAGED, stats
         except BaseException:
             if bar is not None:

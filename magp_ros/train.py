@@ -357,6 +357,8 @@ def main(argv=None):
     ap.add_argument("--anneal-by-budget", action="store_true",
                     help="end the cosine learning-rate schedule at --budget-min (or --steps, if sooner)")
     a = ap.parse_args(argv)
+    if a.resume and not os.path.isfile(a.resume):
+        ap.error(f"--resume: no checkpoint at {a.resume}")
     cfg = load_config(a.config)
     if a.steps:
         cfg.steps = a.steps

@@ -124,6 +124,8 @@ def main(argv=None):
     ap.add_argument("--stop-step", type=int, help="stop at this step (the schedule still spans --steps)")
     ap.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     a = ap.parse_args(argv)
+    if a.resume and not os.path.isfile(a.resume):
+        ap.error(f"--resume: no checkpoint at {a.resume}")
     if a.threads:
         torch.set_num_threads(a.threads)
     step = train(a.out, a.steps, a.scenes, a.lr, MonoConfig(width=a.width), a.export, a.resume, a.every, a.budget_min,

@@ -144,6 +144,7 @@ class DeathWatch:
         self._ex = executor
         self._lock = threading.Lock()
         self._stopped = False
+        self._seen = {}     # pid -> Process: the executor may drop a dead one from its own table
         threading.Thread(target=self._run, args=(interval,), name='magp_workers_watch',
                          daemon=True).start()
 
@@ -156,6 +157,7 @@ class DeathWatch:
                 procs = getattr(self._ex, '_processes', None)
                 if procs is None:           # shut down
                     return
+                self._seen.update(procs)
                 if any(p.exitcode is not None for p in list(procs.values())):
                     _stop_workers(self._ex, 10.0)
                     return
@@ -163,6 +165,22 @@ class DeathWatch:
     def stop(self):
         with self._lock:
             self._stopped = True
+
+    def cause(self):
+        """How the workers that died went, in words ('killed by SIGKILL', 'exit status 1'), or
+        '' when none is known to have. Workers the executor stopped after another's death end
+        by SIGTERM; that is named only when nothing else is."""
+        codes = [p.exitcode for p in list(self._seen.values()) if p.exitcode not in (None, 0)]
+        first = [c for c in codes if c != -signal.SIGTERM] or codes
+        if not first:
+            return ''
+        c = first[0]
+        if c < 0:
+            try:
+                return f'killed by {signal.Signals(-c).name}'
+            except ValueError:
+                return f'killed by signal {-c}'
+        return f'exit status {c}'
 
 
 class PipelinePool:
@@ -212,6 +230,10 @@ class PipelinePool:
         --eval and --preview; writing needs only `wire`)."""
         result[:] = [(topic, _from_wire(self.ts, w)) for topic, w in result]
         return result
+
+    def death_cause(self):
+        """`DeathWatch.cause` of this pool's workers."""
+        return self._watch.cause()
 
     def close(self, cancel=False):
         """Finish: wait for the workers to exit. `cancel`: the run ended early (interrupted,

@@ -175,6 +175,7 @@ if __name__ == '__main__':
             except Exception as exc:
                 errors.add(type(exc).__name__)
         print('trial', trial, sorted(errors), flush=True)
+        print('cause', trial, watch.cause(), flush=True)
         watch.stop()    # as PipelinePool.close: its thread may still be closing the pipe
         ex.shutdown()
     print('exited', flush=True)
@@ -192,6 +193,9 @@ def test_a_worker_killed_while_writing_a_result_breaks_the_pool(tmp_path):
     trials = [line for line in out.splitlines() if line.startswith('trial')]
     assert len(trials) == 6, out
     assert all(line.endswith("['BrokenProcessPool']") for line in trials), out
+    # the death is named (the others, stopped after it, end by SIGTERM)
+    causes = [line for line in out.splitlines() if line.startswith('cause')]
+    assert len(causes) == 6 and all(line.endswith('killed by SIGKILL') for line in causes), out
 
 
 def test_interrupt_with_workers_stops_them_and_removes_the_output(start_executable, ros_env,
@@ -211,7 +215,7 @@ def test_a_worker_dying_fails_the_run_cleanly(start_executable, ros_env, tmp_pat
     kids[0].kill()                                      # e.g. the kernel's OOM killer
     assert _exit_status(proc, 120) == 1, proc.read_log()
     log = proc.read_log()
-    assert 'a worker process died' in log and 'Traceback' not in log, log
+    assert 'a worker process died (killed by SIGKILL' in log and 'Traceback' not in log, log
     assert _gone(kids), 'the other worker outlived the replay'
     assert not out.exists() and not (tmp_path / 'out.incomplete').exists()
 

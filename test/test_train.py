@@ -76,3 +76,17 @@ def test_the_budget_anneals_the_schedule_and_the_device_is_checked(tmp_path, mon
     gpu = load_config(os.path.join(os.path.dirname(__file__), '..', 'magp_ros', 'weights',
                                    'train_gpu.yaml'))
     assert gpu.device == 'cuda' and gpu.workers > 1
+
+
+def test_resume_from_a_missing_checkpoint_is_a_usage_error(tmp_path, capsys):
+    """Both trainers: a --resume path that is not there stops before any work, with the path
+    in the message (argparse's exit status 2), not a traceback from inside torch.load."""
+    import pytest
+    from magp_ros import train as tr, train_mono
+    missing = str(tmp_path / 'nope' / 'last.pt')
+    for main in (tr.main, train_mono.main):
+        with pytest.raises(SystemExit) as e:
+            main(['--out', str(tmp_path / 'run'), '--resume', missing])
+        assert e.value.code == 2
+        assert f'no checkpoint at {missing}' in capsys.readouterr().err
+    assert not (tmp_path / 'run').exists()

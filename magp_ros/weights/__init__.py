@@ -29,16 +29,20 @@ def _not_safetensors(path, exc):
                         "(magp_train --export writes them)")
 
 
-def expected_tensors(cfg_d, path=""):
-    """name -> (shape, dtype) of every tensor MAGP(config) holds, without allocating them."""
-    import torch
-
+def _magp(cfg_d):
     from magp_ros.model import MAGP, MAGPConfig
 
+    return MAGP(MAGPConfig(**cfg_d))
+
+
+def expected_tensors(cfg_d, path="", build=_magp):
+    """name -> (shape, dtype) of every tensor `build(config)` (default: MAGP) holds, without
+    allocating them."""
+    import torch
+
     try:
-        cfg = MAGPConfig(**cfg_d)
         with torch.device("meta"):
-            model = MAGP(cfg)
+            model = build(cfg_d)
     except Exception as exc:  # noqa: BLE001 - any bad config value: refuse the file
         raise WeightsError(f"{path}: the model config in the metadata is unusable: "
                            f"{type(exc).__name__}: {exc}") from None
@@ -61,8 +65,10 @@ def check_state(state, expected, path=""):
                                f"expected {dtype} {list(shape)}")
 
 
-def load_state(path=None):
-    """-> (state_dict, config dict, metadata dict) from a safetensors file (default: shipped).
+def load_state(path=None, build=_magp, kind="MAGP", hint="train with `magp_train`, or pass weights:=PATH"):
+    """-> (state_dict, config dict, metadata dict) from a safetensors file (default: the
+    shipped MAGP weights). `build(config dict)` makes the model the file must fit (another
+    net's weights: its builder, its `kind` for messages and the `hint` for a missing file).
 
     Raises WeightsError for a missing file, a file that is not safetensors (a pickle is never
     unpickled), or tensors that do not fit the model the file's config describes."""
@@ -70,19 +76,19 @@ def load_state(path=None):
 
     path = path or DEFAULT_WEIGHTS
     if not os.path.isfile(path):
-        raise WeightsError(f"weights file not found: {path} (train with `magp_train`, or pass weights:=PATH)")
+        raise WeightsError(f"weights file not found: {path} ({hint})")
     try:
         with safe_open(path, framework="pt") as f:
             meta = f.metadata() or {}
             if "config" not in meta:
-                raise WeightsError(f"{path}: no model config in the safetensors metadata; not a MAGP weights file")
+                raise WeightsError(f"{path}: no model config in the safetensors metadata; not a {kind} weights file")
             try:
                 cfg_d = json.loads(meta["config"])
             except ValueError as exc:
                 raise WeightsError(f"{path}: the model config in the metadata is not JSON: {exc}") from None
             if not isinstance(cfg_d, dict):
                 raise WeightsError(f"{path}: the model config in the metadata is not a JSON object")
-            expected = expected_tensors(cfg_d, path)
+            expected = expected_tensors(cfg_d, path, build)
             state = {k: f.get_tensor(k) for k in f.keys()}
     except SafetensorError as exc:
         raise _not_safetensors(path, exc) from None
