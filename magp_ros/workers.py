@@ -157,7 +157,7 @@ class DeathWatch:
                 procs = getattr(self._ex, '_processes', None)
                 if procs is None:           # shut down
                     return
-                self._seen.update(procs)
+                self._seen.update(list(procs.items()))
                 if any(p.exitcode is not None for p in list(procs.values())):
                     _stop_workers(self._ex, 10.0)
                     return
