@@ -242,10 +242,11 @@ def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
     near = d < reconstructor.SAMPLES_REACH[0] * w - 1
     assert near.mean() > 0.2
     field = reconstructor.local_scale_field(mono, full, samples)
-    a = reconstructor.NEAR_MONO_WEIGHT
-    assert 0 < a < 1
+    assert 0 < reconstructor.NEAR_MONO_WEIGHT < 1
+    a = reconstructor.NEAR_MONO_WEIGHT * np.clip(d / (reconstructor.NEAR_MONO_RAMP * w), 0, 1)
     expect = np.exp((1 - a) * np.log(full) + a * (np.log(mono) + field))
     np.testing.assert_allclose(out[near], expect[near], rtol=1e-5)
+    np.testing.assert_allclose(out[samples], full[samples], rtol=1e-6)     # the samples are kept
     # the right third, far from every sample: mono's shape (drift included) at one scale, the
     # samples' median ratio (about 1/3, over the drift where they are)
     far = (xx > 2 * w // 3) & (d > reconstructor.SAMPLES_REACH[1] * w + 1)
