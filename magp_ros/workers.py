@@ -145,6 +145,7 @@ class DeathWatch:
         self._lock = threading.Lock()
         self._stopped = False
         self._seen = {}     # pid -> Process: the executor may drop a dead one from its own table
+        self._dead = None   # exit codes of the workers found dead, before any were stopped
         threading.Thread(target=self._run, args=(interval,), name='magp_workers_watch',
                          daemon=True).start()
 
@@ -158,7 +159,9 @@ class DeathWatch:
                 if procs is None:           # shut down
                     return
                 self._seen.update(list(procs.items()))
-                if any(p.exitcode is not None for p in list(procs.values())):
+                dead = [p.exitcode for p in list(procs.values()) if p.exitcode is not None]
+                if dead:
+                    self._dead = dead       # before the others are killed here
                     _stop_workers(self._ex, 10.0)
                     return
 
@@ -168,9 +171,11 @@ class DeathWatch:
 
     def cause(self):
         """How the workers that died went, in words ('killed by SIGKILL', 'exit status 1'), or
-        '' when none is known to have. Workers the executor stopped after another's death end
-        by SIGTERM; that is named only when nothing else is."""
-        codes = [p.exitcode for p in list(self._seen.values()) if p.exitcode not in (None, 0)]
+        '' when none is known to have. Those this watch found dead, if it found them first;
+        else any: workers the executor stopped after another's death end by SIGTERM, named
+        only when nothing else is."""
+        codes = [c for c in (self._dead if self._dead is not None else
+                             [p.exitcode for p in list(self._seen.values())]) if c not in (None, 0)]
         first = [c for c in codes if c != -signal.SIGTERM] or codes
         if not first:
             return ''

@@ -336,3 +336,25 @@ def test_demo_matches_the_model_card(start_executable, tmp_path):
     got = json.loads((tmp_path / 'demo.eval.json').read_text())
     assert got['sets_evaluated'] == 150
     assert_card_figures(got, 'tabletop_rgbd_2cam', (3e-4, 3e-4, 2e-3))
+
+
+def test_a_worker_that_exits_is_named_by_its_exit_status():
+    # The watch kills the other workers when it finds one dead; that death is the one named.
+    import concurrent.futures
+    import multiprocessing
+    import time
+    from magp_ros import workers
+    ex = concurrent.futures.ProcessPoolExecutor(2, mp_context=multiprocessing.get_context('spawn'))
+    watch = workers.DeathWatch(ex, interval=0.05)
+    try:
+        assert ex.submit(time.sleep, 0.2).result(timeout=60) is None
+        f = ex.submit(os._exit, 3)
+        with pytest.raises(workers.BrokenProcessPool):
+            f.result(timeout=60)
+        deadline = time.monotonic() + 10
+        while watch.cause() == '' and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert watch.cause() == 'exit status 3'
+    finally:
+        watch.stop()
+        workers.kill(ex)
