@@ -312,9 +312,9 @@ def monocular_away_from_samples(mono, full, samples):
     depth `mono` scaled to the samples by `local_scale_field`. Near the samples, where `full`
     interpolates between them as every view that sees them does, the two are averaged in log
     depth (NEAR_MONO_WEIGHT, from NEAR_MONO_RAMP on; at the samples `full` alone, which keeps
-    them): their errors differ, so the mean is better than either. Farther
-    out, where `full` can only extrapolate the nearest samples, the scaled monocular depth
-    alone; a linear blend between SAMPLES_REACH's two distances."""
+    them): their errors differ, so the mean is better than either. Farther out, where `full`
+    can only extrapolate the nearest samples, the scaled monocular depth alone; a linear blend
+    between SAMPLES_REACH's two distances."""
     import cv2
 
     near, far = (r * max(mono.shape) for r in SAMPLES_REACH)
@@ -402,9 +402,9 @@ class Reconstructor:
     to the network alone.
     `relpose`: give views without extrinsics the pose found from matched features
     (`magp_ros.relpose`) where it is well supported; False keeps the camera head's.
-    `mono`: the monocular shape prior (`magp_ros.mono`) for views without depth, far from
-    sparse samples and where there are none: a weights path, None (shipped, if present) or
-    False (the network's depth there).
+    `mono`: the monocular shape prior (`magp_ros.mono`) for views without depth: far from
+    sparse samples, averaged in near them, and whole where there are none; a weights path,
+    None (shipped, if present) or False (the network's depth there).
     `bf16`: autocast the network to bfloat16 (None: where the CPU has native bf16; the plane
     sweep and all geometry stay float32; magp_eval's figures are the same to 4 digits)."""
 

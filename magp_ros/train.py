@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from magp_ros.model import MAGP, MAGPConfig, SCALE_MU
-from magp_ros.weights import save_state
+from magp_ros.weights import save_checkpoint, save_state
 
 
 @dataclass
@@ -306,8 +306,7 @@ def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, ex
     def checkpoint():
         ck = {"model": _on_cpu(model.state_dict()), "opt": _on_cpu(opt.state_dict()), "step": step,
               "wall": wall, "train_config": asdict(cfg)}
-        torch.save(ck, os.path.join(out_dir, "last.pt.tmp"))
-        os.replace(os.path.join(out_dir, "last.pt.tmp"), os.path.join(out_dir, "last.pt"))
+        save_checkpoint(ck, os.path.join(out_dir, "last.pt"))
         if export:
             save_state(model, export, {"steps": step, "wall_s": round(wall), "train_config": json.dumps(asdict(cfg))})
 

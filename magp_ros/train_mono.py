@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from magp_ros.mono import MonoConfig, MonoDepth, model_size, scale_free_loss
-from magp_ros.weights import save_state
+from magp_ros.weights import save_checkpoint, save_state
 
 TRAIN_SEED0 = 20_000_000     # apart from MAGP's training seeds, the probe's (2e9+) and magp_eval's (2^32+)
 
@@ -55,12 +55,6 @@ class StepBatches(torch.utils.data.Dataset):
                 logd.append(np.log(np.ascontiguousarray(d)))
         x = torch.from_numpy(np.stack(ims)).permute(0, 3, 1, 2).float().div_(255.0)
         return x, torch.from_numpy(np.stack(logd))
-
-
-def _save_checkpoint(path, net, opt, step):
-    tmp = path + ".tmp"
-    torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "step": step, "cfg": net.cfg.to_dict()}, tmp)
-    os.replace(tmp, path)
 
 
 def train(out_dir, steps, scenes_per_step, lr, cfg, export=None, resume=None, every=200, budget_min=None,
@@ -99,7 +93,8 @@ def train(out_dir, steps, scenes_per_step, lr, cfg, export=None, resume=None, ev
         last = (step == steps or step == stop_step
                 or (budget_min is not None and time.time() - t0 > 60 * budget_min))
         if step % every == 0 or last:
-            _save_checkpoint(os.path.join(out_dir, "last.pt"), net, opt, step)
+            save_checkpoint({"model": net.state_dict(), "opt": opt.state_dict(), "step": step, "cfg": net.cfg.to_dict()},
+                            os.path.join(out_dir, "last.pt"))
             if export:
                 save_state(net.eval(), export, {"steps": step, "of_steps": steps, "scenes_per_step": scenes_per_step,
                                                "lr": lr, "train_seed0": TRAIN_SEED0})

@@ -106,3 +106,13 @@ def save_state(model, path, meta=None):
     save_file(sd, tmp, metadata={"config": json.dumps(model.cfg.to_dict()),
                                  **{k: str(v) for k, v in (meta or {}).items()}})
     os.replace(tmp, path)
+
+
+def save_checkpoint(checkpoint, path):
+    """torch.save `checkpoint` (a trainer's model, optimiser and step) beside `path` and rename
+    it onto it, so an interrupted run never leaves a half-written last.pt to resume from."""
+    import torch
+
+    tmp = path + ".tmp"
+    torch.save(checkpoint, tmp)
+    os.replace(tmp, path)
