@@ -136,6 +136,11 @@ def scale_error(pred, gt, mask=None):
     return float(abs(np.median(r) - 1)), float(np.median(np.abs(r - 1)))
 
 
+def confident_half(conf):
+    """Pixels at or above the median of `conf` (any shape): the more confident half."""
+    return conf >= np.median(conf)
+
+
 def median_align(pred, gt, mask=None):
     """Factor k with median(k * pred) = median(gt) over valid pixels (1 when none)."""
     pred = np.asarray(pred, np.float64)
@@ -351,6 +356,8 @@ def scene_record(out, sample, camera, depth_in, pairs, alpha=1.0):
     gt_d, gt_p, centres, T_gt = _frame_gt(sample, camera, alpha)
     r = {"depth": depth_metrics(out["depth"], gt_d), "points": point_metrics(out["points"], gt_p, centres)}
     r["scale_err"], r["pix_rel_med"] = scale_error(out["depth"], gt_d)
+    # what a user keeps by thresholding the published confidence at the scene's median
+    r["depth_confident"] = depth_metrics(out["depth"], gt_d, confident_half(out["confidence"]))
     r["consistency_m"] = cross_view_consistency(out["points"], pairs)
     if depth_in is not None:
         holes = ~np.isfinite(depth_in)
@@ -399,6 +406,7 @@ def evaluate_scene(rec, i, sample, med_depth, msea=True):
             k = [median_align(out["depth"][v], gt[v]) for v in range(V)]
             aligned = out["depth"] * np.array(k)[:, None, None]
             r["depth_aligned"] = depth_metrics(aligned, gt)
+            r["depth_aligned_confident"] = depth_metrics(aligned, gt, confident_half(out["confidence"]))
             ks = median_align(out["depth"], gt)
             _, gt_p, centres, _ = _frame_gt(sample, False)
             r["points_aligned"] = point_metrics(out["points"] * ks, gt_p, centres)
@@ -527,6 +535,7 @@ def summarise(records):
     for name in names:
         rs = [r["settings"][name] for r in records]
         s = {"depth": _avg_metrics([r["depth"] for r in rs]), "points": _avg_metrics([r["points"] for r in rs]),
+             "depth_confident": _avg_metrics([r.get("depth_confident") for r in rs]),
              "scale_err_median": _median([r["scale_err"] for r in rs]),
              "pix_rel_median": _median([r["pix_rel_med"] for r in rs]),
              "consistency_m_median": _median([r["consistency_m"] for r in rs]),
@@ -545,6 +554,7 @@ def summarise(records):
                                                           if not r["rig"].startswith("stereo")])
         if "depth_aligned" in rs[0]:
             s["depth_aligned"] = _avg_metrics([r["depth_aligned"] for r in rs])
+            s["depth_aligned_confident"] = _avg_metrics([r.get("depth_aligned_confident") for r in rs])
             s["points_aligned"] = _avg_metrics([r["points_aligned"] for r in rs])
             s["consistency_aligned_m_median"] = _median([r.get("consistency_aligned_m") for r in rs])
         S["settings"][name] = s
@@ -661,6 +671,15 @@ def markdown(S, meta):
           "", "## Scale (image+camera)", "",
           f"median over scenes of |median(pred/gt) - 1|: {_f(100 * st['image+camera']['scale_err_median'], 1)}%; "
           f"median per-pixel |pred/gt - 1|: {_f(100 * st['image+camera']['pix_rel_median'], 1)}%", ""]
+    L += ["## Confidence: depth δ<1.25 of all pixels and of the more confident half", "",
+          "(each scene's pixels at or above its median published confidence: what a threshold keeps)", "",
+          "| | all pixels | confident half | AbsRel: all | AbsRel: confident half |", "|---|---|---|---|---|"]
+    for n, s in st.items():
+        c = s["depth_confident"]
+        L.append(f"| {n} | {_f(s['depth']['d1.25'])} | {_f(c['d1.25'])} | {_f(s['depth']['absrel'])} | {_f(c['absrel'])} |")
+    c = im["depth_aligned_confident"]
+    L += [f"| image, median aligned | {_f(im['depth_aligned']['d1.25'])} | {_f(c['d1.25'])} | "
+          f"{_f(im['depth_aligned']['absrel'])} | {_f(c['absrel'])} |", ""]
     L += ["## Cameras predicted (views without camera input; relative pose view 0 -> j vs gt)", "",
           "| | rot err median (deg) | rot err mean (deg) | ≤5° | non-stereo rigs: rot err median (deg) | identity-rotation baseline median (deg) "
           "| trans err median (m) | trans dir err median (deg) | focal err median |",

@@ -287,6 +287,37 @@ NEAR_MONO_RAMP = 0.05      # from this distance (of the long side); it rises fro
 #  on validation but cost the room bag 0.022, so it stays 0.04)
 
 
+# The network reads sparse samples as given depth and is as sure of its depth far from them as
+# at them (validation, image+camera: its 1 - 1/confidence was 0.99 at every distance, while the
+# composed depth's accuracy fell 0.95 -> 0.22; within a distance band it did not rank the
+# error). So a view composed with the shape prior publishes the accuracy measured for the
+# composition: exp(-10 |log error|) (what the confidence head is trained to predict, as
+# 1 - 1/confidence) against the distance to the nearest sample, in the long side's fractions
+# (validation scenes 10^6 + j, j < 120, image+camera, runs/s20), and PRIOR_ACCURACY where the
+# prior's shape stands whole.
+SAMPLE_ACCURACY = ((0.0, 0.95), (0.0125, 0.88), (0.035, 0.53), (0.075, 0.37), (0.125, 0.27),
+                   (0.2, 0.25), (0.32, 0.24), (0.5, 0.215))
+PRIOR_ACCURACY = 0.067
+
+
+def sample_distance(samples):
+    """Distance (H,W) of each pixel to the nearest sample (bool (H,W)), in pixels."""
+    import cv2
+
+    return cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)
+
+
+def composed_confidence(samples):
+    """Confidence (H,W) of a view composed by `monocular_away_from_samples` (samples bool
+    (H,W); none: the prior's shape whole), in the confidence head's terms: 1 / (1 - accuracy)."""
+    if not samples.any():
+        acc = np.full(samples.shape, PRIOR_ACCURACY, np.float32)
+    else:
+        knots, values = zip(*SAMPLE_ACCURACY)
+        acc = np.interp(sample_distance(samples) / max(samples.shape), knots, values).astype(np.float32)
+    return 1.0 / (1.0 - acc)
+
+
 def local_scale_field(mono, full, samples):
     """log of the factor (H,W) that takes depth `mono` to `full` at the sample pixels
     (bool (H,W)): each pixel's Gaussian-weighted mean log ratio of the samples around it,
@@ -315,10 +346,8 @@ def monocular_away_from_samples(mono, full, samples):
     them): their errors differ, so the mean is better than either. Farther out, where `full`
     can only extrapolate the nearest samples, the scaled monocular depth alone; a linear blend
     between SAMPLES_REACH's two distances."""
-    import cv2
-
     near, far = (r * max(mono.shape) for r in SAMPLES_REACH)
-    dist = cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)
+    dist = sample_distance(samples)
     wm = (NEAR_MONO_WEIGHT * np.clip(dist / (NEAR_MONO_RAMP * max(mono.shape)), 0.0, 1.0)
           + (1 - NEAR_MONO_WEIGHT) * np.clip((dist - near) / (far - near), 0.0, 1.0))
     log_mono = np.log(np.maximum(mono, 1e-12)) + local_scale_field(mono, full, samples)
@@ -559,10 +588,14 @@ class Reconstructor:
         if not shape and images_alone_twice:
             shape = {i: first["depth"][i] for i in sparse if i in rig_points}
         for i, mono in shape.items():
+            samples = np.isfinite(rig_points[i][0]) if i in rig_points else np.zeros((h0, w0), bool)
             if i not in rig_points:
                 net["depth"][i] = mono
             elif rig_points[i][1] < SPARSE_FRACTION * h0 * w0:
-                net["depth"][i] = monocular_away_from_samples(mono, net["depth"][i], np.isfinite(rig_points[i][0]))
+                net["depth"][i] = monocular_away_from_samples(mono, net["depth"][i], samples)
+            else:
+                continue
+            net["conf"][i] = composed_confidence(samples)
         if images_alone_twice:
             # a second pass from images alone: the matched translations' length is the camera
             # head's guess; the network's depth is the better-founded guess of the scale (as

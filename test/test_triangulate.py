@@ -308,3 +308,40 @@ def test_only_noisy_views_are_smoothed_for_matching():
     lap = lambda g: np.abs(np.diff(g, 2, axis=1)).mean()     # noqa: E731
     assert lap(smoothed) < 0.5 * lap(noisy)
     assert abs(smoothed.mean() - noisy.mean()) < 0.5
+
+
+def test_composed_views_publish_the_accuracy_measured_for_the_composition():
+    """The network reads the rig's sparse samples as given depth and is sure of its depth
+    everywhere; where the shape prior composed a view, the published confidence is the
+    accuracy measured for the composition, falling with the distance to the nearest sample.
+    A user who keeps the more confident half of the pixels keeps the better depth."""
+    h, w = 240, 320
+    samples = np.zeros((h, w), bool)
+    samples[120, 20] = True
+    c = reconstructor.composed_confidence(samples)
+    acc = 1 - 1 / c                                         # the confidence head's terms
+    assert acc[120, 20] == pytest.approx(reconstructor.SAMPLE_ACCURACY[0][1], abs=1e-6)
+    row = acc[120, 20:]
+    assert (np.diff(row) <= 1e-6).all() and row[-1] < 0.3   # falls along the row, away from it
+    none = reconstructor.composed_confidence(np.zeros((h, w), bool))
+    np.testing.assert_allclose(1 - 1 / none, reconstructor.PRIOR_ACCURACY, rtol=1e-5)
+
+    s = _scene(3)                                            # head+wrist: sparse rig samples
+    calls = []
+    orig = reconstructor.monocular_away_from_samples
+
+    def spy(mono, full, smp):
+        calls.append(smp.copy())
+        return orig(mono, full, smp)
+
+    rec = Reconstructor(num_threads=1)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(reconstructor, "monocular_away_from_samples", spy)
+        o = rec(list(s["rgb"]), K=list(s["K"]), cam_to_world=list(s["cam_to_world"]))
+    assert len(calls) == 2
+    for v in range(2):
+        np.testing.assert_allclose(o["confidence"][v], reconstructor.composed_confidence(calls[v]), rtol=1e-6)
+    gt = s["depth"].astype(np.float64)
+    all_px = ev.depth_metrics(o["depth"], gt)["d1.25"]
+    kept = ev.depth_metrics(o["depth"], gt, ev.confident_half(o["confidence"]))["d1.25"]
+    assert kept > all_px + 0.1, (kept, all_px)
