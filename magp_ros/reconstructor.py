@@ -300,6 +300,21 @@ SAMPLE_ACCURACY = ((0.0, 0.95), (0.0125, 0.88), (0.035, 0.53), (0.075, 0.37), (0
 PRIOR_ACCURACY = 0.067
 
 
+# With depth given, the network is as sure of its fill in the holes as of the measured pixels
+# (validation, 40 scenes: 1 - 1/confidence 0.988 in the holes of realistic depth, whose
+# measured accuracy is 0.635; 0.982 against 0.934 between sparse samples). Hole pixels keep its
+# ranking with their predicted error rate 1/confidence times the measured ratio of the two
+# error rates: (sparse input (< SPARSE_FRACTION valid), dense input with holes).
+FILL_ERROR_FACTOR = (3.7, 30.0)
+
+
+def filled_confidence(conf, valid):
+    """Confidence (H,W) of a view given depth (valid: bool (H,W), where it was): the network's
+    `conf` at the measured pixels, in the holes its error rate scaled by FILL_ERROR_FACTOR."""
+    k = FILL_ERROR_FACTOR[0] if valid.mean() < SPARSE_FRACTION else FILL_ERROR_FACTOR[1]
+    return np.where(valid, conf, np.maximum(np.float32(1.0), conf / np.float32(k))).astype(np.float32)
+
+
 def sample_distance(samples):
     """Distance (H,W) of each pixel to the nearest sample (bool (H,W)), in pixels."""
     import cv2
@@ -614,7 +629,9 @@ class Reconstructor:
             if T_given[i] is not None:
                 T_out[i] = T_given[i]
             if D_given[i] is not None:
-                np.copyto(depth_out[i], D_given[i], where=np.isfinite(D_given[i]))
+                valid = np.isfinite(D_given[i])
+                np.copyto(depth_out[i], D_given[i], where=valid)
+                net["conf"][i] = filled_confidence(net["conf"][i], valid)
 
         if points:
             points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)]).astype(np.float32, copy=False)

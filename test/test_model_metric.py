@@ -124,6 +124,32 @@ def test_given_inputs_are_respected(rec, scene):
     assert ev.depth_metrics(out0["depth"][0], d0, ok)["d1.03"] >= 0.99
 
 
+def test_filled_holes_are_less_confident_than_measured_pixels(rec, scene):
+    """With depth given, the network is about as sure of its fill in the holes as of the
+    measured pixels; the published confidence puts the holes below them (by the error
+    factor measured for each kind of input), so a threshold drops fills before measurements."""
+    from magp_ros import reconstructor
+
+    imgs, K, T, D = _inputs(scene, COMBOS["2 views, K + pose + depth"])   # realistic, sparse 3 %
+    out = rec(imgs, K=K, cam_to_world=T, depth=D)
+    for v, k in ((0, reconstructor.FILL_ERROR_FACTOR[1]), (1, reconstructor.FILL_ERROR_FACTOR[0])):
+        valid = np.isfinite(D[v])
+        assert 0 < valid.mean() < 1
+        c = out["confidence"][v]
+        assert (c >= 1).all()
+        assert np.median(c[~valid]) < np.median(c[valid]) / 2, (v, np.median(c[~valid]), np.median(c[valid]))
+    conf = np.full((4, 5), 40.0, np.float32)
+    valid = np.zeros((4, 5), bool)
+    valid[0] = True                                          # 25 %: dense input with holes
+    f = reconstructor.filled_confidence(conf, valid)
+    np.testing.assert_array_equal(f[valid], 40.0)
+    np.testing.assert_allclose(f[~valid], 40.0 / reconstructor.FILL_ERROR_FACTOR[1], rtol=1e-6)
+    valid[:] = False
+    valid[0, 0] = True                                       # 5 %: sparse input
+    f = reconstructor.filled_confidence(conf, valid)
+    np.testing.assert_allclose(f[~valid], 40.0 / reconstructor.FILL_ERROR_FACTOR[0], rtol=1e-6)
+
+
 def _overlapping_scene(kind, rig):
     """First held-out scene (from a fixed seed on) of that kind and rig whose two views share
     at least 20 % of view 0's pixels per gt."""
