@@ -134,7 +134,10 @@ def relative_depth(net, images):
 
     h0, w0 = images[0].shape[:2]
     w, h = model_size(net.cfg, w0 / h0)
-    x = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in images])
+    # point samples, as the training renders are (one ray per pixel at the net's size): area
+    # averaging gave it smoother images than it was trained on (validation, the prior alone,
+    # aligned delta<1.25 0.686 -> 0.730; image+camera 0.741 -> 0.769)
+    x = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_NEAREST_EXACT) for im in images])
     x = torch.from_numpy(x).permute(0, 3, 1, 2).float().div_(255.0)            # (V,3,h,w) channels-last
     log_d = net(x.contiguous(memory_format=torch.channels_last))             # (V, h, w)
     log_d = log_d - log_d.flatten(1).median(1).values[:, None, None]

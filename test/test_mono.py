@@ -34,6 +34,22 @@ def test_shipped_prior_loads_and_reads_shape_better_than_a_constant():
     assert np.mean(ours) > np.mean(flat) + 0.03, (np.mean(ours), np.mean(flat))
 
 
+def test_an_image_larger_than_the_prior_reads_like_its_training_renders():
+    """The prior is trained on renders at its own size, one ray per pixel; a larger image is
+    brought to that size so that it reads the same view as well as such a render of it
+    (area averaging made it smoother than anything trained on: 0.044 of aligned delta lower
+    on 120 validation scenes)."""
+    net = mono.load_mono()
+    w, h = mono.model_size(net.cfg, 4 / 3)
+    big, small = [], []
+    for i in range(20):
+        for (W, H), acc in (((320, 240), big), ((w, h), small)):
+            s = ev.heldout_scene(i, width=W, height=H)
+            rel = mono.relative_depth(net, list(s["rgb"]))
+            acc += [_aligned_d125(rel[v], s["depth"][v]) for v in range(len(rel))]
+    assert abs(np.mean(big) - np.mean(small)) < 0.01, (np.mean(big), np.mean(small))
+
+
 def test_weights_that_do_not_fit_are_refused(tmp_path):
     small = mono.MonoDepth(mono.MonoConfig(widths=(8, 16)))
     path = str(tmp_path / "m.safetensors")
