@@ -68,7 +68,8 @@ soak: install
 # Reproduce the shipped weights: the network's three phases (about 3.5 h on 2 cores), then the
 # monocular shape prior (magp_ros/mono.py): 3000 steps (about 55 min on one core), then a
 # second run resumed from them with a 6600-step schedule (its learning rate restarts at 1.1e-3),
-# stopped at step 6400 where the rate is 5e-6 (about 75 min more).
+# stopped at step 6400 where the rate is 5e-6 (about 75 min more), then a third resumed with a
+# 10600-step schedule (restarting at 6.7e-4), stopped at step 10400 (about 78 min more).
 # Phase 3 starts from phase 2's weights with a fresh optimiser; its first 400 steps ran with
 # a 2600-step schedule, the rest with 2100 (the run was resized to fit its time budget).
 WEIGHTS_RUN ?= runs/magp
@@ -84,6 +85,8 @@ weights: install
 		--export $(WEIGHTS_RUN)/mono/mono.safetensors
 	$(VENV)/lib/magp_ros/magp_train_mono --out $(WEIGHTS_RUN)/mono --resume $(WEIGHTS_RUN)/mono/last.pt \
 		--steps 6600 --stop-step 6400 --threads 1 --export $(WEIGHTS_RUN)/mono/mono.safetensors
+	$(VENV)/lib/magp_ros/magp_train_mono --out $(WEIGHTS_RUN)/mono --resume $(WEIGHTS_RUN)/mono/last.pt \
+		--steps 10600 --stop-step 10400 --threads 1 --export $(WEIGHTS_RUN)/mono/mono.safetensors
 
 clean:
 	rm -rf build/lib build/bdist.* build/pip_launchers magp_ros.egg-info
