@@ -64,6 +64,10 @@ def test_weights_that_do_not_fit_are_refused(tmp_path):
         mono.load_mono(path)
     with pytest.raises(WeightsError, match="not found"):
         mono.load_mono(str(tmp_path / "absent.safetensors"))
+    # the transformer's weights given as the prior: named as the wrong model's file
+    from magp_ros.weights import DEFAULT_WEIGHTS
+    with pytest.raises(WeightsError, match="unusable for a monocular prior .*another model's weights file"):
+        mono.load_mono(DEFAULT_WEIGHTS)
 
 
 def test_training_resumes_where_it_stopped(tmp_path):

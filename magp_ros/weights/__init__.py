@@ -35,7 +35,7 @@ def _magp(cfg_d):
     return MAGP(MAGPConfig(**cfg_d))
 
 
-def expected_tensors(cfg_d, path="", build=_magp):
+def expected_tensors(cfg_d, path="", build=_magp, kind="MAGP"):
     """name -> (shape, dtype) of every tensor `build(config)` (default: MAGP) holds, without
     allocating them."""
     import torch
@@ -44,8 +44,8 @@ def expected_tensors(cfg_d, path="", build=_magp):
         with torch.device("meta"):
             model = build(cfg_d)
     except Exception as exc:  # noqa: BLE001 - any bad config value: refuse the file
-        raise WeightsError(f"{path}: the model config in the metadata is unusable: "
-                           f"{type(exc).__name__}: {exc}") from None
+        raise WeightsError(f"{path}: the model config in the metadata is unusable for a {kind} "
+                           f"({type(exc).__name__}: {exc}); is it another model's weights file?") from None
     return {k: (tuple(v.shape), v.dtype) for k, v in model.state_dict().items()}
 
 
@@ -88,7 +88,7 @@ def load_state(path=None, build=_magp, kind="MAGP", hint="train with `magp_train
                 raise WeightsError(f"{path}: the model config in the metadata is not JSON: {exc}") from None
             if not isinstance(cfg_d, dict):
                 raise WeightsError(f"{path}: the model config in the metadata is not a JSON object")
-            expected = expected_tensors(cfg_d, path, build)
+            expected = expected_tensors(cfg_d, path, build, kind)
             state = {k: f.get_tensor(k) for k in f.keys()}
     except SafetensorError as exc:
         raise _not_safetensors(path, exc) from None
