@@ -289,15 +289,15 @@ NEAR_MONO_RAMP = 0.05      # from this distance (of the long side); it rises fro
 
 # The network reads sparse samples as given depth and is as sure of its depth far from them as
 # at them (validation, image+camera: its 1 - 1/confidence was 0.99 at every distance, while the
-# composed depth's accuracy fell 0.95 -> 0.22; within a distance band it did not rank the
+# composed depth's accuracy fell 0.95 -> 0.3; within a distance band it did not rank the
 # error). So a view composed with the shape prior publishes the accuracy measured for the
 # composition: exp(-10 |log error|) (what the confidence head is trained to predict, as
 # 1 - 1/confidence) against the distance to the nearest sample, in the long side's fractions
-# (validation scenes 10^6 + j, j < 120, image+camera, runs/s20), and PRIOR_ACCURACY where the
-# prior's shape stands whole.
-SAMPLE_ACCURACY = ((0.0, 0.95), (0.0125, 0.88), (0.035, 0.53), (0.075, 0.37), (0.125, 0.27),
-                   (0.2, 0.25), (0.32, 0.24), (0.5, 0.215))
-PRIOR_ACCURACY = 0.067
+# (validation scenes 10^6 + j, j < 120, image+camera, session 20's prior; flat beyond 0.125,
+# where it measured 0.32-0.30), and PRIOR_ACCURACY where the prior's shape stands whole.
+SAMPLE_ACCURACY = ((0.0, 0.95), (0.0125, 0.88), (0.035, 0.54), (0.075, 0.39), (0.125, 0.32),
+                   (0.2, 0.32), (0.32, 0.30), (0.5, 0.30))
+PRIOR_ACCURACY = 0.062
 
 
 # With depth given, the network is as sure of its fill in the holes as of the measured pixels

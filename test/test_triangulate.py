@@ -207,8 +207,9 @@ def _aligned_delta(d, gt):
 def test_image_only_views_posed_by_matching_get_triangulated_structure():
     """From images alone, the views posed by feature matching are triangulated with those poses
     and the network runs again with that depth: the depth's shape (after the median scale
-    alignment image-only output needs) gets better, and nothing is reported as given."""
-    on, off = Reconstructor(num_threads=1), Reconstructor(num_threads=1, triangulate=False)
+    alignment image-only output needs) gets better, and nothing is reported as given. (Without
+    the shape prior, which takes the views' shape far from the samples whichever way.)"""
+    on, off = Reconstructor(num_threads=1, mono=False), Reconstructor(num_threads=1, triangulate=False, mono=False)
     gain = []
     for i in (1, 3, 5, 27):                      # stereo, head+wrist, stereo, head+wrist
         s = _scene(i)
@@ -322,7 +323,7 @@ def test_composed_views_publish_the_accuracy_measured_for_the_composition():
     acc = 1 - 1 / c                                         # the confidence head's terms
     assert acc[120, 20] == pytest.approx(reconstructor.SAMPLE_ACCURACY[0][1], abs=1e-6)
     row = acc[120, 20:]
-    assert (np.diff(row) <= 1e-6).all() and row[-1] < 0.3   # falls along the row, away from it
+    assert (np.diff(row) <= 1e-6).all() and row[-1] < 0.35  # falls along the row, away from it
     none = reconstructor.composed_confidence(np.zeros((h, w), bool))
     np.testing.assert_allclose(1 - 1 / none, reconstructor.PRIOR_ACCURACY, rtol=1e-5)
 
@@ -342,6 +343,7 @@ def test_composed_views_publish_the_accuracy_measured_for_the_composition():
     for v in range(2):
         np.testing.assert_allclose(o["confidence"][v], reconstructor.composed_confidence(calls[v]), rtol=1e-6)
     gt = s["depth"].astype(np.float64)
-    all_px = ev.depth_metrics(o["depth"], gt)["d1.25"]
-    kept = ev.depth_metrics(o["depth"], gt, ev.confident_half(o["confidence"]))["d1.25"]
-    assert kept > all_px + 0.1, (kept, all_px)
+    half = ev.confident_half(o["confidence"])
+    kept, dropped = (ev.depth_metrics(o["depth"], gt, m) for m in (half, ~half))
+    assert kept["absrel"] < dropped["absrel"] / 3, (kept, dropped)      # 0.017 against 0.111
+    assert kept["d1.25"] > dropped["d1.25"], (kept, dropped)
