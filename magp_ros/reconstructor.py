@@ -333,6 +333,11 @@ def composed_confidence(samples):
     return 1.0 / (1.0 - acc)
 
 
+def prior_at_sample_scale(mono, full, samples):
+    """`mono` (H,W) at one scale: the median ratio of `full` to it at the samples (bool (H,W))."""
+    return (mono * np.float32(np.median(full[samples] / mono[samples]))).astype(np.float32)
+
+
 def local_scale_field(mono, full, samples):
     """log of the factor (H,W) that takes depth `mono` to `full` at the sample pixels
     (bool (H,W)): each pixel's Gaussian-weighted mean log ratio of the samples around it,
@@ -598,18 +603,25 @@ class Reconstructor:
         # only near them; farther out it extrapolates the nearest ones, and the shape prior,
         # scaled to the samples around, is better. Views without samples take the prior's
         # shape whole, at the network's median depth. Without a prior, from images alone, the
-        # first pass's shape stands in (MODEL_CARD, "Monocular shape prior").
+        # first pass's shape stands in (MODEL_CARD, "Monocular shape prior"). From images alone
+        # the samples rest on matched poses, a few degrees off: bent to them locally the prior's
+        # shape got worse, so there it keeps its shape whole at their median scale (validation,
+        # aligned delta 0.760 -> 0.797; one factor per scene 0.647 -> 0.663).
         images_alone_twice = first is not net and not (p_mask.sum() >= 2 or given_depth.any())
+        whole_at_sample_scale = images_alone_twice and bool(shape)
         if not shape and images_alone_twice:
             shape = {i: first["depth"][i] for i in sparse if i in rig_points}
         for i, mono in shape.items():
             samples = np.isfinite(rig_points[i][0]) if i in rig_points else np.zeros((h0, w0), bool)
             if i not in rig_points:
                 net["depth"][i] = mono
-            elif rig_points[i][1] < SPARSE_FRACTION * h0 * w0:
-                net["depth"][i] = monocular_away_from_samples(mono, net["depth"][i], samples)
-            else:
+            elif rig_points[i][1] >= SPARSE_FRACTION * h0 * w0:
                 continue
+            elif whole_at_sample_scale:
+                net["depth"][i] = prior_at_sample_scale(mono, net["depth"][i], samples)
+                samples = np.zeros_like(samples)        # its confidence: the prior's shape whole
+            else:
+                net["depth"][i] = monocular_away_from_samples(mono, net["depth"][i], samples)
             net["conf"][i] = composed_confidence(samples)
         if images_alone_twice:
             # a second pass from images alone: the matched translations' length is the camera

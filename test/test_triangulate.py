@@ -262,10 +262,29 @@ def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
     np.testing.assert_allclose(monocular_away_from_samples(mono, 2.0 * full, samples), 2.0 * out, rtol=1e-5)
 
 
+def test_image_only_views_with_sparse_rig_samples_keep_the_prior_shape_whole():
+    """Across a wide baseline, from images alone, the views' rig samples are sparse and rest on
+    matched poses: each view keeps the shape prior's shape whole (what it is without the rig),
+    at the samples' median scale, then all rescaled to the first pass's median depth."""
+    on, off = Reconstructor(num_threads=1), Reconstructor(num_threads=1, triangulate=False)
+    s = _scene(3)                                                      # head+wrist
+    o = on(list(s["rgb"]))
+    prior = off(list(s["rgb"]))["depth"]                               # the prior's shape whole
+    assert all(0 < n < 0.1 * 320 * 240 for n in o["rig_points"].values()) and len(o["rig_points"]) == 2
+    for v in range(2):
+        r = o["depth"][v] / prior[v]
+        assert r.std() / r.mean() < 1e-5
+    mono = np.linspace(1.0, 2.0, 12, dtype=np.float32).reshape(3, 4)
+    samples = np.zeros((3, 4), bool)
+    samples[0, :3] = True
+    full = mono * np.float32([[2.0, 3.0, 5.0, 9.0]])                  # sample ratios 2, 3, 5
+    np.testing.assert_allclose(reconstructor.prior_at_sample_scale(mono, full, samples), 3.0 * mono, rtol=1e-6)
+
+
 def test_image_only_views_with_sparse_rig_samples_take_the_first_pass_shape_far_from_them(monkeypatch):
-    """Across a wide baseline, from images alone, the views' rig samples are sparse: each
-    view's output is `monocular_away_from_samples` of the first pass (the network without rig
-    depth) and the second, rescaled to the first pass's median depth as before."""
+    """Without the shape prior: across a wide baseline, from images alone, each view's output
+    is `monocular_away_from_samples` of the first pass (the network without rig depth) and the
+    second, rescaled to the first pass's median depth as before."""
     calls = []
 
     def spy(mono, full, samples):
@@ -274,7 +293,7 @@ def test_image_only_views_with_sparse_rig_samples_take_the_first_pass_shape_far_
         return out
 
     monkeypatch.setattr(reconstructor, "monocular_away_from_samples", spy)
-    on, off = Reconstructor(num_threads=1), Reconstructor(num_threads=1, triangulate=False)
+    on, off = Reconstructor(num_threads=1, mono=False), Reconstructor(num_threads=1, triangulate=False, mono=False)
     s = _scene(3)                                                      # head+wrist
     assert s["rig"] == "head+wrist"
     o = on(list(s["rgb"]))
