@@ -6,8 +6,8 @@ validation scenes (magp_eval's 10^6 + j), per-image median aligned δ<1.25 is 0.
 pass, 0.511 for a constant and 0.514 for the mean training depth map (MODEL_CARD, "Monocular
 shape prior"). Sixteen-pixel patch tokens trained mostly to carry metric inputs leave little
 for perspective cues; a convolutional net at full resolution learns them (floors and tables
-receding, box faces, occlusion edges) from the same synthetic scenes in about two hours on
-one core (6400 steps). It has no unit: the Reconstructor scales it to metric evidence (triangulated samples,
+receding, box faces, occlusion edges) from the same synthetic scenes in about three and a half
+hours on one core (10400 steps, in three resumed runs). It has no unit: the Reconstructor scales it to metric evidence (triangulated samples,
 the network's depth) and uses it only where that evidence does not reach.
 
     net = load_mono()                                  # shipped weights, or None when absent
