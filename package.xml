@@ -23,6 +23,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-psutil</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <!-- torch (CPU build, pinned), safetensors, rosbags and mcap are installed with pip from
        requirements.txt; see README.md "Using it on a real Jazzy install". -->
 

@@ -40,7 +40,9 @@ IN_SIZE = 280          # input image side at the default resolution (the peer's 
 def _setup(threads):
     import torch
 
-    torch.set_num_threads(threads)
+    from magp_ros.reconstructor import limit_threads
+
+    limit_threads(threads)           # torch and the BLAS libraries, as magp_node sets them
     torch.set_num_interop_threads(1)
     return torch
 
@@ -485,7 +487,10 @@ def _run(args):
                 if bf16 and res != res0 and v != 2:
                     continue                     # bf16 at 2x: 2 views is enough to see the trend
                 configs.append({"views": v, "res": res, "in": side, "bf16": bf16, "setting": "full"})
-    configs.append({"views": 2, "res": res0, "in": IN_SIZE, "bf16": False, "setting": "image"})
+    # the other rigs' calls: RGB cameras with camera info and extrinsics (depth triangulated
+    # from the rig first), and images alone (poses from matched features); both use the shape prior
+    for setting in ("camera", "image"):
+        configs.append({"views": 2, "res": res0, "in": IN_SIZE, "bf16": False, "setting": setting})
     for c in configs:
         c.update(iters=iters if c["res"] == res0 else max(3, iters // 3), warmup=1 if q else 3,
                  max_s=20 if q else 40)

@@ -25,6 +25,19 @@ DEFAULT_RESOLUTION = 192  # model input width; height follows the aspect ratio
 MAX_PIXELS = 1 << 25  # e.g. 8192 x 4096
 
 
+def limit_threads(n):
+    """Give torch and every BLAS loaded in the process (numpy's, scipy's and OpenCV's OpenBLAS)
+    the same n threads. A BLAS team on every core stalls whenever another process holds one:
+    with one of 2 cores busy, the feature matcher of a 2-RGB-camera call at 640x480 took 540 ms
+    with OpenBLAS on both cores and 30 ms on one."""
+    import cv2  # noqa: F401  (each loads its own OpenBLAS: load them before limiting)
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(n)
+    threadpool_limits(limits=n, user_api="blas")
+
+
 def _per_view(x, v, name):
     if x is None:
         return [None] * v
@@ -455,12 +468,14 @@ class Reconstructor:
     sparse samples, averaged in near them, and whole where there are none; a weights path,
     None (shipped, if present) or False (the network's depth there).
     `bf16`: autocast the network to bfloat16 (None: where the CPU has native bf16; the plane
-    sweep and all geometry stay float32; magp_eval's figures are the same to 4 digits)."""
+    sweep and all geometry stay float32; magp_eval's figures are the same to 4 digits).
+    `num_threads`: torch's and the BLAS libraries' threads (`limit_threads`; for the whole
+    process); None leaves both as they are."""
 
     def __init__(self, weights=None, device="cpu", resolution=None, num_threads=None, bf16=None,
                  triangulate=True, relpose=True, mono=None):
         if num_threads:
-            torch.set_num_threads(int(num_threads))
+            limit_threads(int(num_threads))
         self.device = torch.device(device)
         if weights == "random":
             cfg, meta, state = MAGPConfig(), {}, None

@@ -441,3 +441,33 @@ def test_a_bag_loop_keeps_the_camera_info_and_depth_sent_before_its_first_image(
             assert ma.stamp_to_ns(c.depth.header.stamp) == c.stamp_ns
     # what came after the jump is not from the old loop: nothing stamped near its end survives
     assert all(st <= T0 + 500 * MS for cache in asm._caches.values() for st, _ in cache._items)
+
+
+def test_model_threads_bound_numpy_scipy_and_opencv_blas_too():
+    """The node's thread budget (every core but one) holds for the numpy / scipy / OpenCV work
+    of a call as well as for torch: a BLAS team on every core stalls whenever DDS holds one.
+    A fresh process, so nothing this one set before counts."""
+    import ast
+    import os
+    import subprocess
+    import sys
+
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip('one core: every library already runs one thread')
+    code = (
+        "import torch\n"
+        "from threadpoolctl import threadpool_info\n"
+        "from magp_ros.params import Params\n"
+        "from magp_ros.pipeline import default_threads, make_reconstructor\n"
+        "before = {d['filepath']: d['num_threads'] for d in threadpool_info() if d['user_api'] == 'blas'}\n"
+        "make_reconstructor(Params.from_dict({'cameras': ['a'], 'weights': ''}))\n"
+        "after = {d['filepath']: d['num_threads'] for d in threadpool_info() if d['user_api'] == 'blas'}\n"
+        "print(default_threads(), torch.get_num_threads(), max(before.values()), sorted(after.values()))\n")
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, OMP_NUM_THREADS='', OPENBLAS_NUM_THREADS=''))
+    assert out.returncode == 0, out.stderr[-2000:]
+    budget, torch_threads, blas_before, blas_after = out.stdout.split(maxsplit=3)
+    assert int(budget) == os.cpu_count() - 1 and int(torch_threads) == int(budget)
+    assert int(blas_before) > int(budget)        # OpenBLAS starts on every core
+    # numpy's, scipy's and OpenCV's own OpenBLAS, each at the budget
+    assert ast.literal_eval(blas_after) == [int(budget)] * 3, blas_after
