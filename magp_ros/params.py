@@ -97,8 +97,8 @@ SPECS = (
               'Path to a .safetensors weights file; empty = the shipped weights.'),
     ParamSpec('device', 'string', 'cpu', 'Torch device: cpu, or cuda[:N] when torch has it.'),
     ParamSpec('num_threads', 'integer', 0,
-              'Torch intra-op threads; 0 = every core but one (at least one), leaving a core '
-              'to DDS and the executor.', '>= 0'),
+              'Threads of torch and of the BLAS under numpy, scipy and OpenCV; 0 = every core '
+              'but one (at least one), leaving a core to DDS and the executor.', '>= 0'),
     ParamSpec('cloud_stride', 'integer', 2,
               'magp/points takes every n-th pixel of each camera in x and y (1 = every pixel; '
               'the model predicts at its input resolution, so 2 loses little and sends a '
