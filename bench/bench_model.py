@@ -173,6 +173,40 @@ def count_flops(f):
     return int(fc.get_total_flops()), per_mod
 
 
+class CallStages:
+    """Wall time per stage of Reconstructor calls (mean ms a call): the rig's triangulated
+    depth, the network passes, the shape prior, poses from matched features."""
+
+    NAMES = (("rig_depth", "rig depth"), ("_infer", "network"), ("_monocular_shape", "shape prior"),
+             ("_poses_from_matches", "matched poses"))
+
+    def __init__(self):
+        import magp_ros.reconstructor as R
+
+        self.t, self.calls, self.undo = {}, 0, []
+        for name, label in self.NAMES:
+            owner = R if hasattr(R, name) and not hasattr(R.Reconstructor, name) else R.Reconstructor
+            raw = owner.__dict__[name]
+            f = raw.__func__ if isinstance(raw, staticmethod) else raw
+
+            def timed(*a, _f=f, _label=label, **k):
+                t = time.perf_counter()
+                try:
+                    return _f(*a, **k)
+                finally:
+                    self.t[_label] = self.t.get(_label, 0.0) + time.perf_counter() - t
+
+            setattr(owner, name, staticmethod(timed) if isinstance(raw, staticmethod) else timed)
+            self.undo.append((owner, name, raw))
+
+    def mean_ms(self):
+        return {k: 1e3 * v / max(self.calls, 1) for k, v in self.t.items() if v > 0}
+
+    def remove(self):
+        for owner, name, raw in self.undo:
+            setattr(owner, name, raw)
+
+
 def worker_config(spec):
     torch = _setup(spec["threads"])
     from magp_ros.reconstructor import Reconstructor
@@ -184,6 +218,11 @@ def worker_config(spec):
     cap = Capture(rec.model)
     call = lambda: rec(**kw)  # noqa: E731
     rec_ts = time_calls(call, spec["iters"], spec["warmup"], spec.get("max_s"))
+    stages = CallStages()            # a few more calls, timed by stage (hooks add ~nothing)
+    for _ in range(3 if spec["iters"] >= 3 else 1):
+        call()
+        stages.calls += 1
+    stages.remove()
     fwd = forward_fn(rec, cap.args)
     fwd_ts = time_calls(fwd, spec["iters"], 1, spec.get("max_s"))
     peak = bu.peak_rss_mb()          # before FLOP counting adds its own bookkeeping
@@ -197,6 +236,7 @@ def worker_config(spec):
         "tokens_per_view": int(rec.tokens_per_view if (W, H) == rec.input_size else 1 + (W // rec.cfg.patch) * (H // rec.cfg.patch)),
         "params_m": sum(p.numel() for p in rec.model.parameters()) / 1e6,
         "call_ms": bu.stats_ms(rec_ts),
+        "call_stages_ms": stages.mean_ms(),
         "forward_ms": fwd_s,
         "peak_rss_mb": peak,
         "rss_after_load_mb": rss_loaded,
@@ -539,7 +579,9 @@ def figures(d, res0):
         tag = f"{s['views']} view{'s' if s['views'] > 1 else ''} {size} {dt}" + ("" if s["setting"] == "full" else f" ({s['setting']} only)")
         F.append(bu.figure(f"Reconstructor call, {tag}: median / p95",
                            f"{c['call_ms']['median']:.1f} / {c['call_ms']['p95']:.1f}", "ms",
-                           note=f"{s['in']}x{s['in']} uint8 in; forward alone {c['forward_ms']['median']:.1f} ms"))
+                           note=f"{s['in']}x{s['in']} uint8 in; forward alone {c['forward_ms']['median']:.1f} ms"
+                           + ("" if s["setting"] == "full" else "; a call's stages: " + ", ".join(
+                               f"{k} {v:.0f}" for k, v in c.get("call_stages_ms", {}).items()) + " ms")))
         F.append(bu.figure(f"forward FLOPs and rate, {tag}",
                            f"{c['flops'] / 1e9:.2f} GFLOP, {c['gflops_per_s']:.1f} GFLOP/s", "",
                            note=f"{100 * c['gflops_per_s'] / ceil[dt]:.1f}% of the {dt} matmul ceiling; peak RSS {c['peak_rss_mb']:.0f} MB"))
