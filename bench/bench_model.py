@@ -267,7 +267,7 @@ def worker_ceiling(spec):
         return 2 * a.shape[0] * a.shape[1] * b.shape[1] * n / dt / 1e9
 
     min_s = spec.get("min_s", 0.4)
-    for dt_name, dt in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+    for dt_name, dt in (("fp32", torch.float32), ("bf16", torch.bfloat16))[:2 if spec.get("bf16", True) else 1]:
         sq = {}
         for n in spec.get("sizes", (256, 512, 1024, 2048)):
             a, b = torch.randn(n, n, dtype=dt), torch.randn(n, n, dtype=dt)
@@ -403,7 +403,7 @@ def worker_profile(spec):
 
     weights, _ = _weights()
     out = {}
-    for bf16 in (False, True):
+    for bf16 in (False, True)[:2 if spec.get("bf16", True) else 1]:
         rec = Reconstructor(weights=weights, bf16=bf16)
         kw, _ = make_inputs(2, IN_SIZE, IN_SIZE, "full")
         cap = Capture(rec.model)
@@ -520,8 +520,14 @@ def _run(args):
               f" {time.perf_counter() - t:.0f}s]", file=sys.stderr, flush=True)
         return r
 
+    # bf16 is timed only where the CPU has bf16 instructions: elsewhere torch emulates it at a
+    # few GFLOP/s, and the Reconstructor runs fp32 there anyway (`cpu_has_bf16`)
+    from magp_ros.reconstructor import cpu_has_bf16
+
+    dtypes = (False, True) if cpu_has_bf16() else (False,)
+    details["bf16_timed"] = len(dtypes) == 2
     configs = []
-    for bf16 in (False, True):
+    for bf16 in dtypes:
         for res, side in ((res0, IN_SIZE), (2 * res0, 2 * IN_SIZE)):
             for v in (1, 2, 4):
                 if bf16 and res != res0 and v != 2:
@@ -542,13 +548,13 @@ def _run(args):
             t = 2 * c["tokens_per_view"]
             shapes = {f"qkv {t}x128x384": (t, 128, 384), f"mlp {t}x384x128": (t, 384, 128)}
             break
-    details["ceiling"] = W("ceiling", {"shapes": shapes, "min_s": 0.15 if q else 0.5,
+    details["ceiling"] = W("ceiling", {"shapes": shapes, "min_s": 0.15 if q else 0.5, "bf16": details["bf16_timed"],
                                        "sizes": (256, 512, 1024) if q else (256, 512, 1024, 2048)})
     details["curve"] = W("curve", {"res": res0, "views": list(range(1, 5 if q else 9)),
                                    "resolutions": [128, 192, 256] if q else [128, 192, 256, 320, 384],
                                    "iters": 2 if q else 5})
     details["bf16_accuracy"] = W("bf16acc", {"samples": 1 if q else 4, "eval_n": 1 if q else 6})
-    details["profile"] = W("profile", {"iters": 2 if q else 10})
+    details["profile"] = W("profile", {"iters": 2 if q else 10, "bf16": details["bf16_timed"]})
     load_after = bu.other_load(0.5 if q else 1.5)
     load = max(load_before, load_after, key=lambda x: x["other_cores_busy"])
     if args.png:
@@ -586,7 +592,8 @@ def figures(d, res0):
                            f"{c['flops'] / 1e9:.2f} GFLOP, {c['gflops_per_s']:.1f} GFLOP/s", "",
                            note=f"{100 * c['gflops_per_s'] / ceil[dt]:.1f}% of the {dt} matmul ceiling; peak RSS {c['peak_rss_mb']:.0f} MB"))
     F.append(bu.figure("matmul ceiling fp32 / bf16 (square GEMM, best size)",
-                       f"{ceil['fp32']:.0f} / {ceil['bf16']:.0f}", "GFLOP/s",
+                       f"{ceil['fp32']:.0f} / " + (f"{ceil['bf16']:.0f}" if "bf16" in ceil else
+                                                   "not timed (no bf16 instructions: the model runs fp32)"), "GFLOP/s",
                        note="model-shaped GEMMs: " + "; ".join(
                            f"{k} {v:.0f}" for k, v in d["ceiling"]["model_shaped"]["fp32"].items()) + " (fp32)"))
 

@@ -106,7 +106,11 @@ def main(argv=None):
     iters = args.iters or (2 if args.quick else 15)
     load_before = bu.other_load(0.5 if args.quick else 1.5)
     runs, errors = {}, {}
-    for dtype in ("fp32", "bf16"):
+    from magp_ros.reconstructor import cpu_has_bf16
+
+    # bf16 only where the CPU has bf16 instructions (elsewhere torch emulates it, and neither
+    # model would be run in it)
+    for dtype in ("fp32", "bf16") if cpu_has_bf16() else ("fp32",):
         spec = {"threads": threads, "iters": iters, "dtype": dtype, "max_s": 20 if args.quick else 90}
         try:
             runs[dtype] = bu.run_worker(HERE, ["--worker", "--spec", json.dumps(spec)], 900)
