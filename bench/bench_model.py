@@ -185,7 +185,7 @@ class CallStages:
 
         self.t, self.calls, self.undo = {}, 0, []
         for name, label in self.NAMES:
-            owner = R if hasattr(R, name) and not hasattr(R.Reconstructor, name) else R.Reconstructor
+            owner = R.Reconstructor if name in R.Reconstructor.__dict__ else R   # method or function
             raw = owner.__dict__[name]
             f = raw.__func__ if isinstance(raw, staticmethod) else raw
 
@@ -267,7 +267,8 @@ def worker_ceiling(spec):
         return 2 * a.shape[0] * a.shape[1] * b.shape[1] * n / dt / 1e9
 
     min_s = spec.get("min_s", 0.4)
-    for dt_name, dt in (("fp32", torch.float32), ("bf16", torch.bfloat16))[:2 if spec.get("bf16", True) else 1]:
+    dtypes = [("fp32", torch.float32)] + ([("bf16", torch.bfloat16)] if spec.get("bf16", True) else [])
+    for dt_name, dt in dtypes:
         sq = {}
         for n in spec.get("sizes", (256, 512, 1024, 2048)):
             a, b = torch.randn(n, n, dtype=dt), torch.randn(n, n, dtype=dt)
@@ -403,7 +404,7 @@ def worker_profile(spec):
 
     weights, _ = _weights()
     out = {}
-    for bf16 in (False, True)[:2 if spec.get("bf16", True) else 1]:
+    for bf16 in (False, True) if spec.get("bf16", True) else (False,):
         rec = Reconstructor(weights=weights, bf16=bf16)
         kw, _ = make_inputs(2, IN_SIZE, IN_SIZE, "full")
         cap = Capture(rec.model)
