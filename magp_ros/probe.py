@@ -1,7 +1,7 @@
 """Metric probe: do MAGP geometry tokens carry, in metres, what a manipulation policy needs?
 
     python -m magp_ros.probe            # or: magp_eval --probe
-    python -m magp_ros.probe --save-head magp_ros/weights/probe.safetensors
+    python -m magp_ros.probe --train 3000 --threads 2 --save-head magp_ros/weights/probe.safetensors   # the shipped head
     python -m magp_ros.probe --width 384 --height 288 --resolution 384   # 24x18 patch tokens
 
 On held-out synthetic scenes (seeds >= 2e9; MAGP trains on small seeds) with 2 cameras, a
