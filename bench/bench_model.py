@@ -417,8 +417,18 @@ def worker_profile(spec):
                 fwd()
         ev = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
         total = sum(e.self_cpu_time_total for e in ev)
+        top_level = sum(1 for e in prof.events() if e.name.startswith("aten::") and e.cpu_parent is None) / n
+        # the same network on 2 views of one patch each: what a forward costs whatever its
+        # FLOPs (operator dispatch, small tensors), a floor no faster GEMM can lower
+        tiny = Reconstructor(weights=weights, bf16=bf16, resolution=rec.cfg.patch)
+        cap = Capture(tiny.model)
+        tiny(**kw)
+        floor_ts = time_calls(forward_fn(tiny, cap.args), 3 * n, 3)
         out["bf16" if bf16 else "fp32"] = {
             "per_forward_ms": total / n / 1e3,
+            "aten_ops_per_forward": top_level,
+            "floor_ms": bu.stats_ms(floor_ts)["median"],
+            "floor_input": list(cap.args[0].shape[-2:]),
             "top": [{"op": e.key, "self_ms_per_forward": e.self_cpu_time_total / n / 1e3,
                      "share": e.self_cpu_time_total / total, "calls_per_forward": e.count / n}
                     for e in ev[:spec.get("top", 12)]],
@@ -654,6 +664,13 @@ def figures(d, res0):
     prof = d["profile"]["fp32"]
     F.append(bu.figure("profile top ops (2 views default, fp32, self ms per forward)",
                        ", ".join(f"{t['op'].replace('aten::', '')} {t['self_ms_per_forward']:.1f}" for t in prof["top"][:5]), ""))
+    fl = d["profile"].get(dt, {})
+    if "floor_ms" in fl and c2:
+        budget = c2["flops"] / (0.40 * ceil[dt] * 1e9) * 1e3       # ms: the 40 % target's forward
+        F.append(bu.figure(f"forward floor ({dt}): 2 views of one {fl['floor_input'][1]}x{fl['floor_input'][0]} patch each",
+                           round(fl["floor_ms"], 1), "ms",
+                           note=f"{fl['aten_ops_per_forward']:.0f} top-level aten ops a forward at any size; "
+                                f"40% of the {dt} ceiling would be a {budget:.1f} ms 2-view forward"))
     return F
 
 
