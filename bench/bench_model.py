@@ -669,7 +669,7 @@ def figures(d, res0):
         budget = c2["flops"] / (0.40 * ceil[dt] * 1e9) * 1e3       # ms: the 40 % target's forward
         F.append(bu.figure(f"forward floor ({dt}): 2 views of one {fl['floor_input'][1]}x{fl['floor_input'][0]} patch each",
                            round(fl["floor_ms"], 1), "ms",
-                           note=f"{fl['aten_ops_per_forward']:.0f} top-level aten ops a forward at any size; "
+                           note=f"{fl['aten_ops_per_forward']:.0f} top-level aten ops a 2-view forward; "
                                 f"40% of the {dt} ceiling would be a {budget:.1f} ms 2-view forward"))
     return F
 
