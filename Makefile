@@ -66,7 +66,7 @@ soak: install
 	$(PY) bench/soak.py $(SOAK_ARGS)
 
 # Reproduce the shipped weights: the network's three phases (about 3.5 h on 2 cores), then the
-# monocular shape prior (magp_ros/mono.py): 3000 steps (about 55 min on one core), then a
+# monocular shape prior (magp_ros/engine/mono.py): 3000 steps (about 55 min on one core), then a
 # second run resumed from them with a 6600-step schedule (its learning rate restarts at 1.1e-3),
 # stopped at step 6400 where the rate is 5e-6 (about 75 min more), then a third resumed with a
 # 10600-step schedule (restarting at 6.7e-4), stopped at step 10400 (about 78 min more).

@@ -32,8 +32,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from magp_ros import synth  # noqa: E402
-from magp_ros.synth.scenes import inside_any  # noqa: E402
+from magp_ros.training import synth  # noqa: E402
+from magp_ros.training.synth.scenes import inside_any  # noqa: E402
 
 W, H = 320, 240
 T0_NS = 1_700_000_000_000_000_000  # fixed epoch: bags must not depend on the clock

@@ -51,7 +51,7 @@ def main():
     import torch
     torch.set_num_threads(args.threads)
     from magp_ros import Reconstructor
-    from magp_ros.synth import sample_views, simulate_depth_sensor
+    from magp_ros.training.synth import sample_views, simulate_depth_sensor
 
     s = sample_views(seed=11, n_views=2, width=640, height=480, kind='tabletop')
     rng = np.random.default_rng(0)

@@ -14,7 +14,7 @@ What it measures (each configuration in a fresh process, so peak RSS is that con
 - bf16 autocast accuracy: relative depth difference against fp32 on synthetic samples.
 - torch.profiler top operators for 2 views at the default resolution.
 
-Inputs: synthetic tabletop scenes (magp_ros.synth) at 280x280 (the size the peer benchmark
+Inputs: synthetic tabletop scenes (magp_ros.training.synth) at 280x280 (the size the peer benchmark
 uses), with intrinsics, poses and realistic sensor depth for every view (the node's RGB-D
 setting; it runs every branch of the network, the plane sweep included), unless noted.
 Weights: the shipped ones if present, else random (the same cost; the accuracy figure then
@@ -40,7 +40,7 @@ IN_SIZE = 280          # input image side at the default resolution (the peer's 
 def _setup(threads):
     import torch
 
-    from magp_ros.reconstructor import limit_threads
+    from magp_ros.engine.reconstructor import limit_threads
 
     limit_threads(threads)           # torch and the BLAS libraries, as magp_node sets them
     torch.set_num_interop_threads(1)
@@ -58,7 +58,7 @@ def _render(views, in_w, in_h, seed):
     for all configurations of a run (MAGP_BENCH_CACHE, set by the driver) and subset by views."""
     import numpy as np
 
-    from magp_ros.synth import sample_views, simulate_depth_sensor
+    from magp_ros.training.synth import sample_views, simulate_depth_sensor
 
     cache = os.environ.get("MAGP_BENCH_CACHE")
     pool = max(views, 8 if in_w * in_h <= 320 * 320 else 4)
@@ -181,7 +181,7 @@ class CallStages:
              ("_poses_from_matches", "matched poses"))
 
     def __init__(self):
-        import magp_ros.reconstructor as R
+        import magp_ros.engine.reconstructor as R
 
         self.t, self.calls, self.undo = {}, 0, []
         for name, label in self.NAMES:
@@ -209,7 +209,7 @@ class CallStages:
 
 def worker_config(spec):
     torch = _setup(spec["threads"])
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
 
     weights, wlabel = _weights()
     rec = Reconstructor(weights=weights, resolution=spec["res"], bf16=spec["bf16"])
@@ -290,7 +290,7 @@ def worker_curve(spec):
     _setup(spec["threads"])
     import numpy as np
 
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
 
     weights, _ = _weights()
     res0 = spec["res"]
@@ -355,7 +355,7 @@ def worker_bf16acc(spec):
     _setup(spec["threads"])
     import numpy as np
 
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
 
     weights, wlabel = _weights()
     r32 = Reconstructor(weights=weights, bf16=False)
@@ -386,7 +386,7 @@ def worker_bf16acc(spec):
 def eval_fp32_vs_bf16(r32, r16, n):
     """magp_eval's metrics (held-out split, its four input settings) for fp32 and bf16 on the
     same n scenes: the accuracy the users would see change, not just output differences."""
-    from magp_ros import eval as ev
+    from magp_ros.training import eval as ev
 
     summ = {}
     for name, rec in (("fp32", r32), ("bf16", r16)):
@@ -400,7 +400,7 @@ def worker_profile(spec):
     torch = _setup(spec["threads"])
     from torch.profiler import ProfilerActivity, profile
 
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
 
     weights, _ = _weights()
     out = {}
@@ -518,7 +518,7 @@ def _run(args):
     q = args.quick
     iters = args.iters or (3 if q else 25)
     load_before = bu.other_load(0.5 if q else 1.5)
-    from magp_ros.reconstructor import DEFAULT_RESOLUTION
+    from magp_ros.engine.reconstructor import DEFAULT_RESOLUTION
 
     res0 = DEFAULT_RESOLUTION
     details = {"threads": threads, "iters": iters, "input_side_default": IN_SIZE, "configs": []}
@@ -533,7 +533,7 @@ def _run(args):
 
     # bf16 is timed only where the CPU has bf16 instructions: elsewhere torch emulates it at a
     # few GFLOP/s, and the Reconstructor runs fp32 there anyway (`cpu_has_bf16`)
-    from magp_ros.reconstructor import cpu_has_bf16
+    from magp_ros.engine.reconstructor import cpu_has_bf16
 
     dtypes = (False, True) if cpu_has_bf16() else (False,)
     details["bf16_timed"] = len(dtypes) == 2
@@ -609,7 +609,7 @@ def figures(d, res0):
                            f"{k} {v:.0f}" for k, v in d["ceiling"]["model_shaped"]["fp32"].items()) + " (fp32)"))
 
     # targets on the dtype the Reconstructor uses by default here (bf16 where the CPU has it)
-    from magp_ros.reconstructor import cpu_has_bf16
+    from magp_ros.engine.reconstructor import cpu_has_bf16
 
     default_bf16 = cpu_has_bf16()
     dt = "bf16" if default_bf16 else "fp32"

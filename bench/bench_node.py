@@ -62,7 +62,7 @@ def node_command():
 
 
 def scene(width, height):
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
     return sample_views(seed=1, n_views=2, width=width, height=height, kind='tabletop')
 
 

@@ -106,7 +106,7 @@ def main(argv=None):
     iters = args.iters or (2 if args.quick else 15)
     load_before = bu.other_load(0.5 if args.quick else 1.5)
     runs, errors = {}, {}
-    from magp_ros.reconstructor import cpu_has_bf16
+    from magp_ros.engine.reconstructor import cpu_has_bf16
 
     # bf16 only where the CPU has bf16 instructions (elsewhere torch emulates it, and neither
     # model would be run in it)

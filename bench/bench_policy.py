@@ -52,8 +52,8 @@ def main():
     torch.set_num_threads(args.threads)
     import msg_adapters
     from magp_ros.policy import MetricGrounding
-    from magp_ros.model import MAGPConfig
-    from magp_ros.reconstructor import DEFAULT_RESOLUTION
+    from magp_ros.engine.model import MAGPConfig
+    from magp_ros.engine.reconstructor import DEFAULT_RESOLUTION
 
     cfg = MAGPConfig()
     w = DEFAULT_RESOLUTION

@@ -50,7 +50,7 @@ def make_bag(path, n_sets, variants=4):
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     import msg_adapters
     from magp_ros.replay import _jazzy
-    from magp_ros.synth import sample_views, simulate_depth_sensor
+    from magp_ros.training.synth import sample_views, simulate_depth_sensor
 
     ts = _jazzy()
     T = ts.types
@@ -216,7 +216,7 @@ def main():
 
     if args.jobs == 0:
         # what magp_replay picks for a long recording (its default for bags of 150+ sets)
-        from magp_ros.workers import auto_jobs
+        from magp_ros.replay.workers import auto_jobs
         args.jobs = auto_jobs(args.device, 10**6)
     load = bu.other_load()
     runs = {}

@@ -21,7 +21,7 @@ sys.path.insert(0, os.path.dirname(BENCH))
 import numpy as np  # noqa: E402
 
 import _benchutil as bu  # noqa: E402
-from magp_ros.synth import KINDS, sample_views, simulate_depth_sensor  # noqa: E402
+from magp_ros.training.synth import KINDS, sample_views, simulate_depth_sensor  # noqa: E402
 
 TARGET = 30.0
 

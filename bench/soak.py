@@ -53,7 +53,7 @@ def write_params(path, size):
     """Params with the extrinsics of the scene the camera process publishes."""
     sys.path.insert(0, os.path.join(ROOT, 'test'))
     from test_node_rig import write_params as write
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
     import pathlib
     w, h = size
     scene = sample_views(seed=SEED, n_views=len(CAMERAS), width=w, height=h, kind=KIND)

@@ -20,7 +20,7 @@ __all__ = ['Reconstructor', '__version__']
 
 def __getattr__(name):
     if name == 'Reconstructor':
-        from magp_ros.reconstructor import Reconstructor
+        from magp_ros.engine.reconstructor import Reconstructor
         # Cache it so later lookups skip this hook.
         globals()['Reconstructor'] = Reconstructor
         return Reconstructor

@@ -33,6 +33,7 @@ import time
 import numpy as np
 
 import msg_adapters
+from magp_ros.engine.geometry import scale_intrinsics
 from msg_adapters import MessageFormatError
 from magp_ros.sync import ApproximateTimeSynchronizer, NearestCache, OutOfOrderError, \
     TimeJumpError
@@ -137,7 +138,7 @@ def default_threads():
 
 def make_reconstructor(params):
     """The `Reconstructor` the parameters ask for (weights, device, resolution, threads)."""
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
     return Reconstructor(weights=params.weights or None, device=params.device,
                          resolution=params.resolution or None,
                          num_threads=params.num_threads or default_threads())
@@ -569,7 +570,7 @@ class Pipeline:
             if v.size != (W, H):
                 sx, sy = W / v.size[0], H / v.size[1]
                 rgb = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_AREA)
-                K = None if K is None else _scale_K(K, sx, sy)
+                K = None if K is None else scale_intrinsics(K, sx, sy)
                 d = None if d is None else cv2.resize(d, (W, H), interpolation=cv2.INTER_NEAREST)
             images.append(rgb)
             Ks.append(K)
@@ -602,7 +603,7 @@ class Pipeline:
                 T = fix @ T
             if v.size != (W, H):
                 d = cv2.resize(d, v.size, interpolation=cv2.INTER_NEAREST)
-                K = _scale_K(K, v.size[0] / W, v.size[1] / H)
+                K = scale_intrinsics(K, v.size[0] / W, v.size[1] / H)
             ok = np.isfinite(d) & (d > 0)
             depth_out.append(d if ok.all() else np.where(ok, d, np.nan).astype(np.float32))
             K_out.append(K)
@@ -611,11 +612,11 @@ class Pipeline:
             T_out.append(T)
         # The fused cloud: every stride-th pixel of every view; points_to_pointcloud2 drops
         # the non-finite ones, so invalid depth is marked NaN.
-        from magp_ros.reconstructor import backproject
+        from magp_ros.engine.geometry import backproject, subsampled_intrinsics
         n = self.params.cloud_stride
         D = out['depth'][:, ::n, ::n]
         # pixel (n j, n i) of the full view is pixel (j, i) of the subsampled one: K / n
-        pts = np.stack([backproject(D[i], _scale_K_stride(out['K'][i], n), out['cam_to_world'][i])
+        pts = np.stack([backproject(D[i], subsampled_intrinsics(out['K'][i], n), out['cam_to_world'][i])
                         for i in range(len(D))])
         bad = ~(np.isfinite(D) & (D > 0))
         if fix is not None:
@@ -674,15 +675,3 @@ class Pipeline:
             outputs, stamp_ns=stamp, problems=problems, missing=missing, num_points=num_points,
             timings={'decode': t1 - t0, 'model': t2 - t1, 'backproject': t3 - t2,
                      'serialise': t4 - t3})
-
-
-def _scale_K_stride(K, n):
-    """K of the view subsampled as image[::n, ::n] (pixel (j, i) there is (n j, n i) here)."""
-    K = np.array(K, dtype=np.float64)
-    K[:2] /= n
-    return K
-
-
-def _scale_K(K, sx, sy):
-    from magp_ros.reconstructor import scale_intrinsics
-    return scale_intrinsics(K, sx, sy)

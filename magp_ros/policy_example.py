@@ -2,7 +2,7 @@
 
 Subscribes to ``magp/tokens``; for the object under the pixel ``target_uv`` of the first
 camera (normalised u, v in [0, 1], e.g. a user's click or a VLM's 2D grounding) it runs the
-probe head (MetricGrounding with learned query tokens, trained by ``python -m magp_ros.probe``)
+probe head (MetricGrounding with learned query tokens, trained by ``python -m magp_ros.training.probe``)
 and publishes the object's centre in metres as geometry_msgs/PointStamped on
 ``target_position``, with the tokens' stamp and frame (magp_node's world_frame).
 
@@ -21,7 +21,7 @@ import torch
 
 import msg_adapters
 from magp_ros.policy import TokenSubscriber
-from magp_ros.probe import load_head, token_grid
+from magp_ros.training.probe import load_head, token_grid
 
 
 class PolicyExample(Node):

@@ -7,8 +7,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from magp_ros import eval as ev
-from magp_ros.synth import look_at, sample_views
+from magp_ros.training import eval as ev
+from magp_ros.training.synth import look_at, sample_views
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -115,7 +115,7 @@ def test_covisibility_and_cross_view_consistency():
     s = sample_views(ev.HELDOUT_SEED_BASE + 5, 2, 96, 72, "tabletop")
     src, dst = ev.covisible(s["depth"], s["K"], s["cam_to_world"], 0, 1)
     assert len(src) > 0.1 * 96 * 72, "the rig's views should overlap"
-    pts = np.stack([ev.backproject(s["depth"][v], s["K"][v], s["cam_to_world"][v]) for v in range(2)])
+    pts = np.stack([ev.backproject(s["depth"][v], s["K"][v], s["cam_to_world"][v], np.float64) for v in range(2)])
     pairs = [(0, 1, src, dst)]
     floor = ev.cross_view_consistency(pts, pairs)
     # nearest-pixel pairing of gt points: well under a pixel footprint (~1 cm here)
@@ -209,17 +209,17 @@ def test_median_training_depth_is_the_median_of_its_own_seed_range():
 
 def test_heldout_seeds_are_disjoint_from_training(monkeypatch):
     """Run training's own batch maker and record the scene seeds it draws."""
-    import magp_ros.synth
-    from magp_ros import train
+    import magp_ros.training.synth
+    from magp_ros.training import train
 
     seen = []
-    real = magp_ros.synth.sample_views
+    real = magp_ros.training.synth.sample_views
 
     def recording(seed, *a, **k):
         seen.append(int(seed))
         return real(seed, *a, **k)
 
-    monkeypatch.setattr(magp_ros.synth, "sample_views", recording)
+    monkeypatch.setattr(magp_ros.training.synth, "sample_views", recording)
     cfg = train.TrainConfig(batch=2, sizes=[[32, 24]], views=[2])
     for step in (0, 1, 10 ** 6):
         train.make_batch(cfg.seed * 1_000_003 + step, cfg)

@@ -2,7 +2,7 @@
 where nothing was measured."""
 import numpy as np
 
-from magp_ros.fill import SPARSE_FRACTION, depth_prior
+from magp_ros.engine.rig.fill import SPARSE_FRACTION, depth_prior
 
 
 def _plane_depth(h=60, w=80, fx=70.0):
@@ -24,7 +24,7 @@ def test_sparse_samples_of_a_plane_are_filled_exactly_inside_their_hull():
 
 
 def test_sparse_fill_beats_nearest_neighbour_on_a_plane():
-    from magp_ros.eval import nn_fill
+    from magp_ros.training.eval import nn_fill
 
     gt = _plane_depth()
     d = np.where(np.random.default_rng(1).random(gt.shape) < 0.02, gt, np.nan)
@@ -63,7 +63,7 @@ def test_a_hole_on_the_far_side_of_an_edge_takes_the_background():
     prior, _ = depth_prior(d)
     assert np.all(prior[10:30, 30:32] == 3.0)
     # nearest neighbour would have put half of that band on the box
-    from magp_ros.eval import nn_fill
+    from magp_ros.training.eval import nn_fill
     assert np.any(nn_fill(d)[10:30, 30:32] == 1.0)
     assert np.array_equal(prior[np.isfinite(d)], gt[np.isfinite(d)])
 
@@ -75,7 +75,7 @@ def test_a_hole_on_the_far_side_of_an_edge_takes_the_background():
 
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from magp_ros.fill import linear_inverse_fill, nn_fill, rim_fill
+from magp_ros.engine.rig.fill import linear_inverse_fill, nn_fill, rim_fill
 
 
 def _nearest_along_reference(valid, axis, reverse):
@@ -222,7 +222,7 @@ def test_rim_fill_edge_cases_equal_the_reference():
 
 
 def test_rim_fill_on_realistic_sensor_depth_equals_the_reference():
-    from magp_ros.synth import sample_views, simulate_depth_sensor
+    from magp_ros.training.synth import sample_views, simulate_depth_sensor
 
     s = sample_views(7, 1, 160, 120, "tabletop")
     d = simulate_depth_sensor(s["depth"][0], s["rgb"][0], np.random.default_rng(0), "realistic",
@@ -260,7 +260,7 @@ def test_linear_inverse_fill_equals_the_bounding_box_reference(seed, h, w, densi
 
 
 def test_linear_inverse_fill_on_sparse_and_scanline_sensor_depth_equals_the_reference():
-    from magp_ros.synth import sample_views, simulate_depth_sensor
+    from magp_ros.training.synth import sample_views, simulate_depth_sensor
 
     s = sample_views(9, 1, 160, 120, "tabletop")
     rng = np.random.default_rng(2)

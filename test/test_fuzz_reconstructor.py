@@ -20,7 +20,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from magp_ros import reconstructor as R
+from magp_ros.engine import reconstructor as R
 
 EXAMPLES = int(os.environ.get('MAGP_FUZZ_EXAMPLES', '200'))
 # A call runs the network (tens of ms): a quarter of the adapters' count.

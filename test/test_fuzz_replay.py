@@ -36,7 +36,7 @@ FUZZ = settings(max_examples=max(1, EXAMPLES // 10), derandomize=True, database=
                 suppress_health_check=[HealthCheck.too_slow])
 CASES = collections.defaultdict(collections.Counter)
 
-TS = replay._jazzy()
+TS = replay.bag_input._jazzy()
 CAMS = ('left', 'right')
 W, H, FRAMES = 32, 24, 6
 T0 = 1_700_000_000 * 10**9
@@ -50,7 +50,7 @@ def frame_ns(k, i):
 
 def messages(with_info=True, image_type='sensor_msgs/msg/Image', extra=()):
     """(log_ns, topic, msgtype, cdr bytes) of the test bag, in receive order."""
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
     s = sample_views(seed=5, n_views=2, width=W, height=H, kind='tabletop')
     out = []
     for k in range(FRAMES):

@@ -3,7 +3,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from magp_ros.model import MAGPConfig, PlaneSweep
+from magp_ros.engine.model import MAGPConfig, PlaneSweep
 
 
 def box_reference(x, k):
@@ -48,7 +48,7 @@ def test_upsample_at_pixels_equals_bilinear_interpolation():
     """The hole-filling path samples the network's correction only at a depth camera's holes;
     it must be the value the full-image upsampling gives there."""
     import numpy as np
-    from magp_ros.reconstructor import upsample_at
+    from magp_ros.engine.reconstructor import upsample_at
     rng = np.random.default_rng(4)
     for (h, w), (h0, w0) in (((144, 192), (480, 640)), ((96, 128), (240, 320)), ((7, 5), (13, 29))):
         a = rng.normal(size=(h, w)).astype(np.float32)
@@ -63,8 +63,8 @@ def test_upsample_at_pixels_equals_bilinear_interpolation():
 
 def test_depth_camera_holes_filled_at_the_holes_only_match_the_full_image_path(monkeypatch):
     import numpy as np
-    from magp_ros import reconstructor as R
-    from magp_ros.synth import sample_views, simulate_depth_sensor
+    from magp_ros.engine import reconstructor as R
+    from magp_ros.training.synth import sample_views, simulate_depth_sensor
     s = sample_views(seed=11, n_views=2, width=320, height=240, kind='tabletop')
     rng = np.random.default_rng(0)
     D = [simulate_depth_sensor(s['depth'][i], s['rgb'][i], rng, 'realistic', normal=s['normal'][i],
@@ -83,7 +83,7 @@ def test_depth_camera_holes_filled_at_the_holes_only_match_the_full_image_path(m
 
 def test_backproject_equals_the_pinhole_definition():
     import numpy as np
-    from magp_ros.reconstructor import backproject
+    from magp_ros.engine.reconstructor import backproject
     rng = np.random.default_rng(3)
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     T = np.eye(4)

@@ -5,9 +5,9 @@ respected, cross-view consistency in metres, and ValueErrors that name the view.
 import numpy as np
 import pytest
 
-from magp_ros import eval as ev
-from magp_ros.reconstructor import Reconstructor
-from magp_ros.synth import sample_views, simulate_depth_sensor
+from magp_ros.training import eval as ev
+from magp_ros.engine.reconstructor import Reconstructor
+from magp_ros.training.synth import sample_views, simulate_depth_sensor
 
 W, H = 160, 120
 ALPHAS = (0.5, 2.0, 5.0)
@@ -113,7 +113,7 @@ def test_given_inputs_are_respected(rec, scene):
         m = ev.depth_metrics(out["depth"][v], D[v], ok)
         assert m["d1.03"] >= 0.99, f"view {v}: output agrees with the given depth on {m['d1.03']:.3f} of its pixels"
         # the given depth also fixes the points: they lie on the given depth's rays
-        P = ev.backproject(D[v], scene["K"][v], scene["cam_to_world"][v])
+        P = ev.backproject(D[v], scene["K"][v], scene["cam_to_world"][v], np.float64)
         err = np.linalg.norm(out["points"][v][ok] - P[ok], axis=-1) / D[v][ok]
         assert np.median(err) < 0.01
 
@@ -128,7 +128,7 @@ def test_filled_holes_are_less_confident_than_measured_pixels(rec, scene):
     """With depth given, the network is about as sure of its fill in the holes as of the
     measured pixels; the published confidence puts the holes below them (by the error
     factor measured for each kind of input), so a threshold drops fills before measurements."""
-    from magp_ros import reconstructor
+    from magp_ros.engine import reconstructor
 
     imgs, K, T, D = _inputs(scene, COMBOS["2 views, K + pose + depth"])   # realistic, sparse 3 %
     out = rec(imgs, K=K, cam_to_world=T, depth=D)
@@ -172,7 +172,7 @@ def test_cross_view_consistency_in_metres(rec, kind, rig):
     D = [simulate_depth_sensor(s["depth"][v], s["rgb"][v], rng, "realistic", normal=s["normal"][v], K=s["K"][v])
          for v in range(2)]
     out = rec(list(s["rgb"]), K=list(s["K"]), cam_to_world=list(s["cam_to_world"]), depth=D)
-    gt_pts = np.stack([ev.backproject(s["depth"][v], s["K"][v], s["cam_to_world"][v]) for v in range(2)])
+    gt_pts = np.stack([ev.backproject(s["depth"][v], s["K"][v], s["cam_to_world"][v], np.float64) for v in range(2)])
     floor = ev.cross_view_consistency(gt_pts, pairs)              # nearest-pixel rounding
     got = ev.cross_view_consistency(out["points"], pairs)
     med_depth = float(np.median(s["depth"]))

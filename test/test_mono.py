@@ -1,4 +1,4 @@
-"""magp_ros.mono: the monocular shape prior, its weights, its trainer and where the Reconstructor
+"""magp_ros.engine.mono: the monocular shape prior, its weights, its trainer and where the Reconstructor
 uses it. Checked against the synthetic ground truth on scenes outside every training range."""
 
 import json
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from magp_ros import eval as ev
-from magp_ros import mono
-from magp_ros.reconstructor import Reconstructor
+from magp_ros.training import eval as ev
+from magp_ros.engine import mono
+from magp_ros.engine.reconstructor import Reconstructor
 from magp_ros.weights import WeightsError, save_state
 
 
@@ -73,7 +73,7 @@ def test_weights_that_do_not_fit_are_refused(tmp_path):
 def test_training_resumes_where_it_stopped(tmp_path):
     """A run stopped at step 2 and resumed to 4 ends with the weights of a run straight to 4
     (each step's scenes are fixed by its number)."""
-    from magp_ros.train_mono import train
+    from magp_ros.training.train_mono import train
 
     torch.set_num_threads(1)
     cfg = mono.MonoConfig(widths=(8, 16, 16), width=64)

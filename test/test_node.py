@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import msg_adapters as ma
-from magp_ros.synth import sample_views
+from magp_ros.training.synth import sample_views
 from test_node_rig import MS, NodeProcess, Rig, cloud_xyz, surface_error, write_params
 
 CAMERAS = ['head', 'wrist']
@@ -113,7 +113,7 @@ def test_depth_withheld_for_one_camera_is_still_metric(rig, scene):
         assert ok.mean() > 0.99
         rel.append(np.median(np.abs(d[ok] - gt[ok]) / gt[ok]))
     # Metric from the other camera's depth carried in through the extrinsics and from features
-    # triangulated across the rig (magp_ros.triangulate)
+    # triangulated across the rig (magp_ros.engine.rig.triangulate)
     # (measured 0.1 %; 15.3 % before, from the plane sweep alone)
     assert np.median(rel) < 0.05, rel
     head = by_stamp(rig, '/head/magp/depth', stamps)

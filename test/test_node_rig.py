@@ -295,7 +295,7 @@ def main(argv=None):
     """A camera publisher process (see the module docstring)."""
     import argparse
     import json
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
     ap = argparse.ArgumentParser(description='synthetic cameras for magp_node')
     ap.add_argument('--cameras', default='head,wrist')
     ap.add_argument('--seed', type=int, default=7)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import msg_adapters as ma
-from magp_ros.synth import sample_views
+from magp_ros.training.synth import sample_views
 from test_node_rig import NodeProcess, Rig, write_params
 
 CAMERAS = ['left', 'right']

@@ -14,7 +14,7 @@ import pytest
 import msg_adapters as ma
 from magp_ros.params import Params
 from magp_ros.pipeline import InputAssembler, Pipeline, SetQueue, SkippedSet, output_topics
-from magp_ros.synth import sample_views
+from magp_ros.training.synth import sample_views
 
 W, H = 160, 120
 MS = 1_000_000
@@ -44,7 +44,7 @@ def params(scene):
 def rec():
     import torch
     torch.set_num_threads(1)
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
     return Reconstructor(weights='random')
 
 

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from magp_ros.policy import METRIC_CHANNELS, MetricGrounding
-from magp_ros.probe import ProbeHead, fourier_uv, load_head, save_head, token_grid
+from magp_ros.training.probe import ProbeHead, fourier_uv, load_head, save_head, token_grid
 
 torch.set_num_threads(1)
 
@@ -174,7 +174,7 @@ def test_probe_questions_click_on_their_objects_and_frames_agree():
     """The probe's questions: clicks land on the named objects' masks, training questions
     are drawn from the same pool, and (b)'s targets are camera 0's view of the world ones."""
     import numpy as np
-    from magp_ros import probe
+    from magp_ros.training import probe
 
     found = 0
     for seed in range(probe.TEST_SEED0 + 500, probe.TEST_SEED0 + 520):
@@ -223,7 +223,7 @@ def test_mask_reference_measures_the_masked_anchors_extents():
     """The size-only reference row: the masked patches' anchors' extents along their principal
     axes, whatever the frame (here a 20 x 10 cm rectangle of anchors, rotated)."""
     import numpy as np
-    from magp_ros import probe
+    from magp_ros.training import probe
 
     rows, cols, c = 4, 6, 12
     tok = np.zeros((1, 2, 1 + rows * cols, c), np.float32)
@@ -244,7 +244,7 @@ def test_mask_reference_measures_the_masked_anchors_extents():
 def test_principal_extents_are_rigid_invariant():
     """The head's size cue: a 30 x 10 cm rectangle of points, uniformly weighted, has
     extents L / sqrt(12) along its axes, in any frame; weights restrict it to a part."""
-    from magp_ros.probe import principal_extents
+    from magp_ros.training.probe import principal_extents
 
     u, v = torch.meshgrid(torch.linspace(0, 0.3, 31), torch.linspace(0, 0.1, 11), indexing='ij')
     pts = torch.stack([u.flatten(), v.flatten(), torch.zeros(u.numel())], -1)[None].double()

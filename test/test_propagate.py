@@ -1,4 +1,4 @@
-"""magp_ros.propagate: quasi-dense growth from a wide-baseline pair's verified samples.
+"""magp_ros.engine.rig.propagate: quasi-dense growth from a wide-baseline pair's verified samples.
 Checked against the synthetic ground truth: grown cells lie on the surface, they scale with
 the baseline, flat images grow nothing, and rig_depth gives head + wrist views more metric
 samples with it than without."""
@@ -6,10 +6,10 @@ samples with it than without."""
 import numpy as np
 import pytest
 
-from magp_ros import eval as ev
-from magp_ros import propagate as pg
-from magp_ros import triangulate as tri
-from magp_ros.reconstructor import rig_depth
+from magp_ros.training import eval as ev
+from magp_ros.engine.rig import propagate as pg
+from magp_ros.engine.rig import triangulate as tri
+from magp_ros.engine.reconstructor import rig_depth
 
 
 def _seeds(s):
@@ -81,7 +81,7 @@ def test_rig_depth_of_a_wide_baseline_rig_has_more_metric_samples_with_growth(mo
 
 
 def test_stereo_pairs_and_depth_cameras_are_not_grown_against():
-    from magp_ros.reconstructor import growth_pairs
+    from magp_ros.engine.reconstructor import growth_pairs
 
     stereo = ev.heldout_scene(1)                       # a stereo pair: semi-global matching's
     assert stereo["rig"] == "stereo"

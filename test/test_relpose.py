@@ -1,12 +1,12 @@
-"""magp_ros.relpose: relative pose of views given without extrinsics, from matched features,
+"""magp_ros.engine.rig.relpose: relative pose of views given without extrinsics, from matched features,
 checked against the synthetic ground truth; and the Reconstructor using it."""
 
 import numpy as np
 import pytest
 
-from magp_ros import eval as ev
-from magp_ros import relpose
-from magp_ros.reconstructor import Reconstructor
+from magp_ros.training import eval as ev
+from magp_ros.engine.rig import relpose
+from magp_ros.engine.reconstructor import Reconstructor
 
 
 def _gt(s):
@@ -119,7 +119,7 @@ def test_degenerate_matches_do_not_raise():
     """OpenCV's USAC asserts (cv2.error) instead of failing on some match sets: this shelf
     scene's 425 image-only matches made findFundamentalMat raise, which crashed a token run.
     The estimate is then missing, and the Reconstructor keeps the camera head's pose."""
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
 
     s = sample_views(2_000_000_014, 2, 192, 144, "shelf")
     r = relpose.relative_pose(s["rgb"][0], s["rgb"][1])

@@ -213,7 +213,7 @@ def write_ros1_bag(path, n=4, w=128, h=96):
     """Two static RGB-D cameras of a synthetic scene in a ROS 1 bag (noetic types)."""
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
     ts = get_typestore(Stores.ROS1_NOETIC)
     T = ts.types
     s = sample_views(seed=3, n_views=2, width=w, height=h, kind='tabletop')
@@ -309,7 +309,7 @@ def _eval_case(scale, posed):
     """Evaluator fed with gt depth and gt poses and a prediction `scale` x the truth."""
     import msg_adapters
     from magp_ros.pipeline import CameraInput, InputSet
-    ts = replay._jazzy()
+    ts = replay.bag_input._jazzy()
     T = ts.types
     rng = np.random.default_rng(0)
     cams = ['a', 'b']
@@ -448,7 +448,7 @@ def test_undecodable_messages_are_counted_and_skipped(tmp_path, capsys):
     src = tmp_path / 'src'
     out_bag = tmp_path / 'bad'
     shutil.copytree(ROOM, src)
-    ts = replay._jazzy()
+    ts = replay.bag_input._jazzy()
     n_bad = 0
     with AnyReader([src]) as r, Writer(out_bag, version=8,
                                        storage_plugin=StoragePlugin.MCAP) as w:

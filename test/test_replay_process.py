@@ -126,7 +126,7 @@ def _run_script(path, source, timeout):
 _KILL_MID_WRITE = """
 import concurrent.futures, multiprocessing, sys, time
 sys.path.insert(0, {root!r})
-from magp_ros import workers
+from magp_ros.replay import workers
 
 def result(n):
     return b'x' * n       # a few dozen MB: the kill lands while workers write it
@@ -154,7 +154,7 @@ def test_workers_killed_while_writing_a_result_let_the_process_exit(tmp_path):
 _WORKER_DIES_MID_WRITE = """
 import concurrent.futures, multiprocessing, os, signal, sys, time
 sys.path.insert(0, {root!r})
-from magp_ros import workers
+from magp_ros.replay import workers
 
 def result(n):
     return b'x' * n       # a few dozen MB: the kill lands while a worker writes one
@@ -343,7 +343,7 @@ def test_a_worker_that_exits_is_named_by_its_exit_status():
     import concurrent.futures
     import multiprocessing
     import time
-    from magp_ros import workers
+    from magp_ros.replay import workers
     ex = concurrent.futures.ProcessPoolExecutor(2, mp_context=multiprocessing.get_context('spawn'))
     watch = workers.DeathWatch(ex, interval=0.05)
     try:

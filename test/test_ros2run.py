@@ -17,9 +17,9 @@ import pytest
 EXECUTABLES = {
     'magp_node': 'magp_ros.node:main',
     'magp_replay': 'magp_ros.replay:main',
-    'magp_train': 'magp_ros.train:main',
-    'magp_train_mono': 'magp_ros.train_mono:main',
-    'magp_eval': 'magp_ros.eval:main',
+    'magp_train': 'magp_ros.training.train:main',
+    'magp_train_mono': 'magp_ros.training.train_mono:main',
+    'magp_eval': 'magp_ros.training.eval:main',
     'magp_policy_example': 'magp_ros.policy_example:main',
 }
 

@@ -119,7 +119,7 @@ def test_a_pickle_named_safetensors_is_never_unpickled(tmp_path, writer):
         torch.save(payload, path)
     with pytest.raises(W.WeightsError, match='pickle / torch.save file, which could run code'):
         W.load_state(str(path))
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
     with pytest.raises(W.WeightsError):
         Reconstructor(weights=str(path))
     assert not marker.exists()

@@ -1,15 +1,15 @@
-"""magp_ros.stereo: dense depth of a posed stereo pair, against the synthetic ground truth.
+"""magp_ros.engine.rig.stereo: dense depth of a posed stereo pair, against the synthetic ground truth.
 Which pairs count as stereo, that the depth is metric and exact where matched (rectified and
 toed-in pairs alike), that it scales with the baseline, and what the Reconstructor makes of it."""
 
 import numpy as np
 import pytest
 
-from magp_ros import eval as ev
-from magp_ros import stereo
-from magp_ros import triangulate as tri
-from magp_ros.reconstructor import Reconstructor, rig_depth
-from magp_ros.synth import look_at, render, sample_scene
+from magp_ros.training import eval as ev
+from magp_ros.engine.rig import stereo
+from magp_ros.engine.rig import triangulate as tri
+from magp_ros.engine.reconstructor import Reconstructor, rig_depth
+from magp_ros.training.synth import look_at, render, sample_scene
 
 
 def _pair_depth(rgb, K, T, a=0, b=1, z_min=None):

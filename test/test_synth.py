@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from magp_ros.synth import (KINDS, sample_rig, sample_scene, sample_views,
+from magp_ros.training.synth import (KINDS, sample_rig, sample_scene, sample_views,
                             simulate_depth_sensor)
 
 W, H = 96, 72
@@ -234,7 +234,7 @@ def test_sparse_density():
 def test_features_mode_is_what_rig_triangulation_gives():
     """'features': a few hundred samples, only inside the region another camera sees, on
     textured pixels, mostly within a few % of the truth with some gross outliers."""
-    from magp_ros.train import seen_by_others
+    from magp_ros.training.train import seen_by_others
 
     s = sample_views(7, 2, 128, 96, 'shelf')
     region = seen_by_others(s, 0, [1])
@@ -256,7 +256,7 @@ def test_features_mode_is_what_rig_triangulation_gives():
 def test_seen_by_others_matches_projection():
     """The training region of 'features' depth: a stereo pair sees most of each other, and
     every pixel it marks lands on the other view's surface."""
-    from magp_ros.train import seen_by_others
+    from magp_ros.training.train import seen_by_others
 
     s = sample_views(3, 2, W, H)
     m = seen_by_others(s, 0, [1])
@@ -298,7 +298,7 @@ def test_views_of_a_sample_overlap():
 
 
 def test_cameras_stand_in_free_space():
-    from magp_ros.synth.scenes import inside_any
+    from magp_ros.training.synth.scenes import inside_any
     for seed in range(30):
         rng = np.random.default_rng(seed)
         scene = sample_scene(rng)
@@ -309,7 +309,7 @@ def test_cameras_stand_in_free_space():
 
 
 def test_normals_face_the_camera_and_render_matches_sample_views():
-    from magp_ros.synth import render
+    from magp_ros.training.synth import render
     s = sample_views(11, 2, 64, 48)
     n = s['normal']
     np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-4)

@@ -7,7 +7,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file
 
-from magp_ros.train import TrainConfig, load_config, train
+from magp_ros.training.train import TrainConfig, load_config, train
 
 
 def tiny(tmp_path, **kw):
@@ -42,7 +42,7 @@ def test_a_run_is_reproducible_from_its_config_and_its_weights_load(tmp_path):
     train(tiny(tmp_path), str(tmp_path / 'rb'), stop_step=2, export=b)
     wa, wb = load_file(a), load_file(b)
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
     rec = Reconstructor(weights=a, num_threads=1)
     out = rec([np.full((48, 64, 3), 128, np.uint8)] * 2)
     assert out['depth'].shape == (2, 48, 64) and np.isfinite(out['depth']).all()
@@ -60,7 +60,7 @@ def test_the_budget_anneals_the_schedule_and_the_device_is_checked(tmp_path, mon
     """--anneal-by-budget ends the cosine at the time budget; a CUDA device torch lacks is a
     clear error, not a crash inside the first step."""
     import pytest
-    from magp_ros import train as tr
+    from magp_ros.training import train as tr
     cfg = tiny(tmp_path, steps=1000, warmup=1)
     assert tr.lr_at(cfg, 10) == pytest.approx(cfg.lr * 0.5 * (1 + np.cos(np.pi * 0.01)))
     assert tr.lr_at(cfg, 10, progress=1.0) == 0.0
@@ -82,7 +82,8 @@ def test_resume_from_a_missing_checkpoint_is_a_usage_error(tmp_path, capsys):
     """Both trainers: a --resume path that is not there stops before any work, with the path
     in the message (argparse's exit status 2), not a traceback from inside torch.load."""
     import pytest
-    from magp_ros import train as tr, train_mono
+    from magp_ros.training import train as tr
+    from magp_ros.training import train_mono
     missing = str(tmp_path / 'nope' / 'last.pt')
     for main in (tr.main, train_mono.main):
         with pytest.raises(SystemExit) as e:

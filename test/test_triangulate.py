@@ -1,4 +1,4 @@
-"""magp_ros.triangulate: metric depth for views that have a camera but no depth, from the rig.
+"""magp_ros.engine.rig.triangulate: metric depth for views that have a camera but no depth, from the rig.
 Checked against the synthetic ground truth: the geometry is exact, matches land on the right
 surface, and the Reconstructor's camera-only depth gets its scale from the baseline."""
 
@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from magp_ros import eval as ev
-from magp_ros import triangulate as tri
-from magp_ros import reconstructor
-from magp_ros.reconstructor import Reconstructor, monocular_away_from_samples, rig_depth
+from magp_ros.training import eval as ev
+from magp_ros.engine.rig import triangulate as tri
+from magp_ros.engine import reconstructor
+from magp_ros.engine.reconstructor import Reconstructor, monocular_away_from_samples, rig_depth
 
 
 def _scene(i):
@@ -149,7 +149,7 @@ def test_transfer_depth_covers_a_surface_the_view_sees_closer():
 def test_transfer_depth_into_a_close_up_wrist_view():
     # a stereo head's two views carried into the wrist camera of the same rig (held-out scene
     # 1 with 3 views): the wrist is 0.26 m from what it sees, the head 1.6 m
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
 
     s = sample_views(ev.HELDOUT_SEED_BASE + 1, 3, 320, 240, ev.KINDS[1])
     assert s["rig"] == "stereo+wrist"

@@ -12,6 +12,8 @@ import json
 import os
 
 DEFAULT_WEIGHTS = os.path.join(os.path.dirname(__file__), "magp.safetensors")
+DEFAULT_MONO_WEIGHTS = os.path.join(os.path.dirname(__file__), "mono.safetensors")
+DEFAULT_PROBE_WEIGHTS = os.path.join(os.path.dirname(__file__), "probe.safetensors")
 
 
 class WeightsError(RuntimeError):
@@ -30,7 +32,7 @@ def _not_safetensors(path, exc):
 
 
 def _magp(cfg_d):
-    from magp_ros.model import MAGP, MAGPConfig
+    from magp_ros.engine.model import MAGP, MAGPConfig
 
     return MAGP(MAGPConfig(**cfg_d))
 

@@ -2,7 +2,7 @@
 # from the repo root on the device machine (its python3 has torch, numpy, opencv, scipy,
 # safetensors and pyyaml; nothing else is needed), inside the 15 minutes of device time:
 #
-#   PYTHONPATH=. PYTHONUNBUFFERED=1 OMP_NUM_THREADS=1 python3 -m magp_ros.train \
+#   PYTHONPATH=. PYTHONUNBUFFERED=1 OMP_NUM_THREADS=1 python3 -m magp_ros.training.train \
 #     --config magp_ros/weights/train_gpu.yaml --init magp_ros/weights/magp.safetensors \
 #     --out /tmp/magp_gpu --budget-min 7 --anneal-by-budget --export $OUT/magp.safetensors \
 #     ; cp /tmp/magp_gpu/log.jsonl $OUT/

@@ -3,14 +3,13 @@
     magp_eval                                   # 200 scenes, 2 views, 320x240, shipped weights
     magp_eval --n 20 --threads 1 --out runs/eval/quick.md     # JSON next to it (quick.json)
     magp_eval --weights runs/magp/other.safetensors --json /tmp/e.json
-    magp_eval --probe [probe args]              # token probe: magp_ros.probe (see _probe_main)
+    magp_eval --probe [probe args]              # token probe: magp_ros.training.probe (see _probe_main)
 
-Held-out split. Training draws every scene seed from `np.random.default_rng(...)
-.integers(2**31)`, so training seeds lie in [0, 2**31). The held-out scenes use seeds
-HELDOUT_SEED_BASE + i (>= 2**32) and the median-depth baseline draws its "training-like" scenes
-from MEDIAN_SEED_BASE + i (>= 2**33): three disjoint ranges, so no evaluated scene was trained on
-and the baseline never sees the test scenes. Kinds cycle tabletop, bin, shelf, room; the rig
-(head+wrist, stereo, ring, wrist) is drawn by the scene seed as in training.
+Held-out split. Every seed comes from `magp_ros.training.seeds`, one disjoint range per split:
+the test scenes are seeds HELDOUT_SEED_BASE + i, the median-depth baseline's "training-like"
+scenes MEDIAN_SEED_BASE + i, and training never draws from either, so no evaluated scene was
+trained on and the baseline never sees the test scenes. Kinds cycle tabletop, bin, shelf,
+room; the rig (head+wrist, stereo, ring, wrist) is drawn by the scene seed as in training.
 
 Input settings (the paper's four): image; image+camera (K and cam_to_world of every view);
 image+depth; image+camera+depth. Depth input variants from `simulate_depth_sensor`: 'realistic'
@@ -74,172 +73,30 @@ import time
 
 import numpy as np
 
-HELDOUT_SEED_BASE = 2 ** 32   # held-out scenes: HELDOUT_SEED_BASE + i; training uses [0, 2**31)
-MEDIAN_SEED_BASE = 2 ** 33    # training-like scenes for the median-depth baseline
+from magp_ros.training import seeds
+from magp_ros.engine.geometry import backproject  # noqa: F401  (part of the evaluation's API)
+from magp_ros.engine.metrics import (depth_metrics, point_metrics, scale_error, confident_half, median_align, rotation_angle_deg, relative_pose_errors, covisible, cross_view_consistency)
+
+HELDOUT_SEED_BASE = seeds.TEST.start           # held-out scene i: seed HELDOUT_SEED_BASE + i
+MEDIAN_SEED_BASE = seeds.MEDIAN_BASELINE.start  # training-like scenes for the median-depth baseline
 KINDS = ("tabletop", "bin", "shelf", "room")
 DEPTH_MODES = ("realistic", "sparse", "dense")
 MSEA_ALPHAS = (0.9, 1.0, 1.1, 2.0)
-RIG_INDEX_BASE = 3_000_000    # 3-view rig scenes: held-out scene indices RIG_INDEX_BASE + i
-
-
-# --------------------------------------------------------------------------- metrics
-
-def depth_metrics(pred, gt, mask=None):
-    """Abs (m), AbsRel, delta<1.03, delta<1.25 over pixels where mask (and gt > 0, both finite).
-    Returns dict with those keys and n (pixel count); NaN figures when no pixel counts."""
-    pred = np.asarray(pred, np.float64)
-    gt = np.asarray(gt, np.float64)
-    ok = np.isfinite(gt) & (gt > 0) & np.isfinite(pred)
-    if mask is not None:
-        ok &= np.asarray(mask, bool)
-    n = int(ok.sum())
-    if n == 0:
-        return {"abs": math.nan, "absrel": math.nan, "d1.03": math.nan, "d1.25": math.nan, "n": 0}
-    p, g = pred[ok], gt[ok]
-    err = np.abs(p - g)
-    with np.errstate(divide="ignore"):
-        ratio = np.maximum(p / g, g / np.maximum(p, 1e-12))
-    ratio[p <= 0] = np.inf
-    return {"abs": float(err.mean()), "absrel": float((err / g).mean()),
-            "d1.03": float((ratio < 1.03).mean()), "d1.25": float((ratio < 1.25).mean()), "n": n}
-
-
-def point_metrics(pred, gt, centres, mask=None):
-    """3D point metrics. pred, gt (..., 3) world points; centres (..., 3) the gt camera centre
-    of each point (broadcastable); e = |pred - gt|, r = |gt - centre|.
-    Abs = mean e (m), AbsRel = mean e / r, delta<t = fraction with e / r < t - 1."""
-    pred = np.asarray(pred, np.float64)
-    gt = np.asarray(gt, np.float64)
-    e = np.linalg.norm(pred - gt, axis=-1)
-    r = np.linalg.norm(gt - np.asarray(centres, np.float64), axis=-1)
-    ok = np.isfinite(e) & np.isfinite(r) & (r > 0)
-    if mask is not None:
-        ok &= np.asarray(mask, bool)
-    n = int(ok.sum())
-    if n == 0:
-        return {"abs": math.nan, "absrel": math.nan, "d1.03": math.nan, "d1.25": math.nan, "n": 0}
-    rel = e[ok] / r[ok]
-    return {"abs": float(e[ok].mean()), "absrel": float(rel.mean()),
-            "d1.03": float((rel < 0.03).mean()), "d1.25": float((rel < 0.25).mean()), "n": n}
-
-
-def scale_error(pred, gt, mask=None):
-    """(|median(pred/gt) - 1|, median |pred/gt - 1|) over valid pixels."""
-    pred = np.asarray(pred, np.float64)
-    gt = np.asarray(gt, np.float64)
-    ok = np.isfinite(pred) & np.isfinite(gt) & (gt > 0)
-    if mask is not None:
-        ok &= mask
-    r = pred[ok] / gt[ok]
-    if r.size == 0:
-        return math.nan, math.nan
-    return float(abs(np.median(r) - 1)), float(np.median(np.abs(r - 1)))
-
-
-def confident_half(conf):
-    """Pixels at or above the median of `conf` (any shape): the more confident half."""
-    return conf >= np.median(conf)
-
-
-def median_align(pred, gt, mask=None):
-    """Factor k with median(k * pred) = median(gt) over valid pixels (1 when none)."""
-    pred = np.asarray(pred, np.float64)
-    gt = np.asarray(gt, np.float64)
-    ok = np.isfinite(pred) & np.isfinite(gt) & (pred > 0) & (gt > 0)
-    if mask is not None:
-        ok &= mask
-    if not ok.any():
-        return 1.0
-    return float(np.median(gt[ok]) / np.median(pred[ok]))
-
-
-def rotation_angle_deg(R):
-    """Angle of rotation matrix R (deg)."""
-    c = (np.trace(R) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
-def relative_pose_errors(T_pred, T_gt, i, j):
-    """Errors of the relative pose view i -> view j (cam_j expressed in cam_i):
-    rotation (deg), translation (m), translation direction (deg)."""
-    Rp = np.linalg.inv(T_pred[i]) @ T_pred[j]
-    Rg = np.linalg.inv(T_gt[i]) @ T_gt[j]
-    rot = rotation_angle_deg(Rp[:3, :3].T @ Rg[:3, :3])
-    tp, tg = Rp[:3, 3], Rg[:3, 3]
-    trans = float(np.linalg.norm(tp - tg))
-    npn, ngn = np.linalg.norm(tp), np.linalg.norm(tg)
-    if npn < 1e-12 or ngn < 1e-12:
-        ang = math.nan
-    else:
-        ang = float(np.degrees(np.arccos(np.clip(tp @ tg / (npn * ngn), -1, 1))))
-    return rot, trans, ang
-
-
-def backproject(depth, K, T):
-    """depth (H,W), K (3,3), cam_to_world (4,4) -> world points (H,W,3) float64."""
-    h, w = depth.shape
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    d = np.asarray(depth, np.float64)
-    pc = np.stack([(u - K[0, 2]) / K[0, 0] * d, (v - K[1, 2]) / K[1, 1] * d, d], -1)
-    return pc @ T[:3, :3].T + T[:3, 3]
-
-
-def covisible(gt_depth, K, T, i, j, rel_tol=0.01):
-    """Pixels of view i visible in view j per ground truth: flat indices into view i and the
-    nearest pixel of view j (both (N,) into an (H*W) image)."""
-    h, w = gt_depth.shape[1:]
-    P = backproject(gt_depth[i], K[i], T[i]).reshape(-1, 3)
-    cam = (P - T[j][:3, 3]) @ T[j][:3, :3]                                      # world -> cam j
-    z = cam[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = K[j][0, 0] * cam[:, 0] / z + K[j][0, 2]
-        v = K[j][1, 1] * cam[:, 1] / z + K[j][1, 2]
-    ok = (z > 0) & np.isfinite(u) & np.isfinite(v)
-    ui = np.full(z.shape, -1, np.int64)
-    vi = np.full(z.shape, -1, np.int64)
-    ui[ok] = np.round(u[ok]).astype(np.int64)
-    vi[ok] = np.round(v[ok]).astype(np.int64)
-    ok &= (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
-    src = np.flatnonzero(ok)
-    dst = vi[src] * w + ui[src]
-    zj = gt_depth[j].reshape(-1)[dst]
-    vis = np.abs(z[src] - zj) <= rel_tol * zj
-    return src[vis], dst[vis]
-
-
-def cross_view_consistency(points, pairs):
-    """Median distance (m) between paired points of different views: points (V,H,W,3);
-    pairs: list of (i, j, src, dst) from `covisible`. NaN when nothing is covisible."""
-    d = []
-    for i, j, src, dst in pairs:
-        if len(src):
-            a = points[i].reshape(-1, 3)[src].astype(np.float64)
-            b = points[j].reshape(-1, 3)[dst].astype(np.float64)
-            d.append(np.linalg.norm(a - b, axis=1))
-    if not d:
-        return math.nan
-    d = np.concatenate(d)
-    d = d[np.isfinite(d)]
-    return float(np.median(d)) if d.size else math.nan
+RIG_INDEX_BASE = seeds.RIG_TEST.start - seeds.TEST.start   # 3-view rig scenes: held-out indices RIG_INDEX_BASE + i
 
 
 # --------------------------------------------------------------------------- baselines
 
 def nn_fill(depth):
     """Nearest-neighbour fill of a depth map with NaN (or <= 0) holes: every pixel takes the
-    value of the nearest valid pixel (OpenCV distance transform, 5x5 mask). All-invalid input
-    comes back unchanged (NaN)."""
-    import cv2
+    value of the nearest valid pixel. All-invalid input comes back unchanged (NaN)."""
+    from magp_ros.engine.rig.fill import nn_fill as fill_nearest
 
     d = np.asarray(depth, np.float32)
     valid = np.isfinite(d) & (d > 0)
     if valid.all() or not valid.any():
         return d.copy()
-    src = np.where(valid, 0, 1).astype(np.uint8)
-    _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    # DIST_LABEL_PIXEL numbers the zero (valid) pixels 1..N in raster order
-    vals = d.reshape(-1)[np.flatnonzero(valid.reshape(-1))]
-    return vals[labels - 1].astype(np.float32)
+    return fill_nearest(d, valid)[0]
 
 
 def rectified_pair(K0, K1, T0, T1, rot_tol_deg=0.05, off_tol=0.01, k_tol=1e-3):
@@ -293,7 +150,7 @@ def stereo_baseline(rgb, K, T, min_depth=0.25):
 def median_training_depth(n_samples=64, width=128, height=96, views=2):
     """Median gt depth over training-like scenes (training's size and kind mix) drawn from
     seeds MEDIAN_SEED_BASE + i: the image-only constant-depth baseline."""
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
 
     vals = [sample_views(MEDIAN_SEED_BASE + i, views, width, height)["depth"].ravel() for i in range(n_samples)]
     return float(np.median(np.concatenate(vals)))
@@ -302,14 +159,14 @@ def median_training_depth(n_samples=64, width=128, height=96, views=2):
 # --------------------------------------------------------------------------- one scene
 
 def heldout_scene(i, views=2, width=320, height=240, rgb_noise=0.0):
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
 
     return sample_views(HELDOUT_SEED_BASE + i, views, width, height, KINDS[i % len(KINDS)], rgb_noise=rgb_noise)
 
 
 def sensor_depths(sample, seed):
     """Per depth mode, the (V,H,W) sensor depth (NaN invalid) of a scene; deterministic."""
-    from magp_ros.synth import simulate_depth_sensor
+    from magp_ros.training.synth import simulate_depth_sensor
 
     out = {}
     for m, mode in enumerate(DEPTH_MODES):
@@ -336,7 +193,7 @@ def _frame_gt(sample, camera_given, alpha=1.0):
     if not camera_given:                      # world = camera 0
         T = np.linalg.inv(T[0])[None] @ T
     depth = sample["depth"].astype(np.float64) * alpha
-    pts = np.stack([backproject(depth[v], sample["K"][v], T[v]) for v in range(len(T))])
+    pts = np.stack([backproject(depth[v], sample["K"][v], T[v], np.float64) for v in range(len(T))])
     return depth, pts, T[:, None, None, :3, 3], T
 
 
@@ -392,7 +249,7 @@ def evaluate_scene(rec, i, sample, med_depth, msea=True):
     gt = sample["depth"].astype(np.float64)
     pairs = [(a, b) + covisible(sample["depth"], sample["K"], sample["cam_to_world"], a, b)
              for a in range(V) for b in range(V) if a != b]
-    gt_pts_world = np.stack([backproject(gt[v], sample["K"][v], sample["cam_to_world"][v]) for v in range(V)])
+    gt_pts_world = np.stack([backproject(gt[v], sample["K"][v], sample["cam_to_world"][v], np.float64) for v in range(V)])
     rec_out = {"seed": seed, "kind": sample["kind"], "rig": sample["rig"], "settings": {}, "baselines": {},
                "consistency_floor_m": cross_view_consistency(gt_pts_world, pairs),
                "covisible_px": int(sum(len(p[2]) for p in pairs))}
@@ -756,7 +613,7 @@ def _jsonable(x):
 
 
 def run(args):
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
 
     t0 = time.time()
     rec = Reconstructor(weights=args.weights, num_threads=args.threads)
@@ -786,10 +643,10 @@ def run(args):
 
 
 def _probe_main(argv):
-    """`magp_eval --probe ARGS`: the token-probe evaluation (magp_ros.probe, policy engineer's),
+    """`magp_eval --probe ARGS`: the token-probe evaluation (magp_ros.training.probe, policy engineer's),
     with ARGS passed to it unchanged."""
     try:
-        from magp_ros.probe import main as probe_main
+        from magp_ros.training.probe import main as probe_main
     except ImportError as e:
         print(f"magp_eval --probe: the token probe is not available ({e})", file=sys.stderr)
         return 2

@@ -23,7 +23,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-DEFAULT_MONO_WEIGHTS = os.path.join(os.path.dirname(__file__), "weights", "mono.safetensors")
+from magp_ros.weights import DEFAULT_MONO_WEIGHTS  # noqa: E402
 
 
 @dataclass

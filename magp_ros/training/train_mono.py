@@ -1,4 +1,4 @@
-"""magp_train_mono: train the monocular shape prior (`magp_ros.mono`) on synthetic scenes.
+"""magp_train_mono: train the monocular shape prior (`magp_ros.engine.mono`) on synthetic scenes.
 
     magp_train_mono --out runs/mono --export magp_ros/weights/mono.safetensors
 
@@ -18,10 +18,11 @@ import time
 import numpy as np
 import torch
 
-from magp_ros.mono import MonoConfig, MonoDepth, model_size, scale_free_loss
+from magp_ros.engine.mono import MonoConfig, MonoDepth, model_size, scale_free_loss
+from magp_ros.training import seeds
 from magp_ros.weights import save_checkpoint, save_state
 
-TRAIN_SEED0 = 20_000_000     # apart from MAGP's training seeds, the probe's (2e9+) and magp_eval's (2^32+)
+TRAIN_SEED0 = seeds.MONO_TRAIN.start
 
 
 class StepBatches(torch.utils.data.Dataset):
@@ -34,7 +35,7 @@ class StepBatches(torch.utils.data.Dataset):
         return 1 << 40
 
     def __getitem__(self, step):
-        from magp_ros.synth import sample_views
+        from magp_ros.training.synth import sample_views
 
         ims, logd = [], []
         for k in range(self.scenes):

@@ -15,7 +15,7 @@ the other view for some surface orientation. Samples that disagree with their im
 are dropped too (`neighbour_consistent`).
 
 The Reconstructor hands the result to the network as that view's sparse depth, the input it
-completes best (the prior of `magp_ros.fill` plus the learned correction). Nothing here is
+completes best (the prior of `magp_ros.engine.rig.fill` plus the learned correction). Nothing here is
 learned, and every depth scales exactly with the given translations and depths, so
 f(I, K, R, a*t, a*D) = a * f(I, K, R, t, D) still holds.
 """

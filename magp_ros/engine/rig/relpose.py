@@ -27,8 +27,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from magp_ros import triangulate
-from magp_ros.fill import nn_fill
+from magp_ros.engine.rig import triangulate
+from magp_ros.engine.rig.fill import nn_fill
 
 MIN_INLIERS_DEPTH = 12   # 3D inliers; failures have <= 5
 MIN_INLIERS_IMAGE = 10   # epipolar inliers; even weakly supported estimates beat the network's
@@ -405,7 +405,7 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
     return dict(R=R, t=t, metric=False, K0=K0f, K1=K1f, n_inl=int(len(a)), reliable=reliable, inliers=(a, b))
 
 
-def metric_scale(r, depth0=None, depth1=None, min_samples=5):
+def translation_length(r, depth0=None, depth1=None, min_samples=5):
     """The length of an image-path estimate's unit translation in metres, from depth given in
     either view: its inlier matches triangulated with the unit translation against the depth
     measured at them or within 2 px (sparse depth; median ratio), or None with fewer than

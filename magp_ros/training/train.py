@@ -28,7 +28,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from magp_ros.model import MAGP, MAGPConfig, SCALE_MU
+from magp_ros.engine.model import MAGP, MAGPConfig, SCALE_MU
+from magp_ros.training import seeds
 from magp_ros.weights import save_checkpoint, save_state
 
 
@@ -66,7 +67,7 @@ class TrainConfig:
 
 def flexible_conditioning(sample, rng, cfg: TrainConfig):
     """Flexible Metric Conditioning on one synthetic sample (numpy, per view)."""
-    from magp_ros.synth import simulate_depth_sensor
+    from magp_ros.training.synth import simulate_depth_sensor
 
     v = sample["rgb"].shape[0]
     k_mask = rng.random(v) >= cfg.p_drop_camera
@@ -89,7 +90,7 @@ def flexible_conditioning(sample, rng, cfg: TrainConfig):
 
 def seen_by_others(sample, i, others, rel_tol=0.03):
     """bool (H,W): pixels of view i that one of the views `others` sees (gt depth agrees)."""
-    from magp_ros.eval import covisible
+    from magp_ros.training.eval import covisible
 
     depth = sample["depth"].astype(np.float64)
     seen = np.zeros(depth[i].size, bool)
@@ -101,8 +102,8 @@ def seen_by_others(sample, i, others, rel_tol=0.03):
 
 def make_batch(seed, cfg: TrainConfig):
     """One training batch (all samples share view count and size), as torch tensors."""
-    from magp_ros.fill import depth_prior
-    from magp_ros.synth import sample_views
+    from magp_ros.engine.rig.fill import depth_prior
+    from magp_ros.training.synth import sample_views
 
     rng = np.random.default_rng(seed)
     v = int(cfg.views[rng.integers(len(cfg.views))])
@@ -112,7 +113,7 @@ def make_batch(seed, cfg: TrainConfig):
         s = None
         while s is None:
             try:
-                s = sample_views(int(rng.integers(2**31)), v, w, h)
+                s = sample_views(seeds.draw_train(rng), v, w, h)
             except Exception as e:  # a generator bug must not end a CPU-hours run
                 print(f"synth sample failed, resampling: {e!r}", file=sys.stderr, flush=True)
         km, pm, din = flexible_conditioning(s, rng, cfg)
@@ -163,7 +164,7 @@ class BatchStream(torch.utils.data.IterableDataset):
 
 # --------------------------------------------------------------------------- loss
 
-def metric_evidence(batch):
+def has_metric_input(batch):
     """m_metric per sample: >= 2 views with extrinsics or >= 1 view with depth."""
     has_d = (batch["depth"] > 0).flatten(2).any(-1).any(-1)
     return (batch["pose_mask"].sum(1) >= 2) | has_d
@@ -179,7 +180,7 @@ def gt_relative(batch, out):
 
 def magp_loss(out, batch, cfg: TrainConfig):
     s = out["scale"].view(-1, 1, 1, 1)
-    m_metric = metric_evidence(batch).float()                                  # (B,)
+    m_metric = has_metric_input(batch).float()                                  # (B,)
     gt_log = torch.log(batch["gt_depth"].clamp(min=1e-4) / s)
     err = out["log_depth"] - gt_log                                            # (B,V,H,W)
     shift = err.flatten(1).mean(1).view(-1, 1, 1, 1)

@@ -1,8 +1,8 @@
 """Metric probe: do MAGP geometry tokens carry, in metres, what a manipulation policy needs?
 
-    python -m magp_ros.probe            # or: magp_eval --probe
-    python -m magp_ros.probe --train 3000 --threads 2 --save-head magp_ros/weights/probe.safetensors   # the shipped head
-    python -m magp_ros.probe --width 384 --height 288 --resolution 384   # 24x18 patch tokens
+    python -m magp_ros.training.probe            # or: magp_eval --probe
+    python -m magp_ros.training.probe --train 3000 --threads 2 --save-head magp_ros/weights/probe.safetensors   # the shipped head
+    python -m magp_ros.training.probe --width 384 --height 288 --resolution 384   # 24x18 patch tokens
 
 On held-out synthetic scenes (seeds >= 2e9; MAGP trains on small seeds) with 2 cameras, a
 small head that reads only tokens (ProbeHead: learnable query tokens through MetricGrounding,
@@ -40,9 +40,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from magp_ros.policy import METRIC_CHANNELS, MetricGrounding
+from magp_ros.training import seeds
 
-TRAIN_SEED0 = 2_000_000_000
-TEST_SEED0 = 2_100_000_000
+TRAIN_SEED0 = seeds.PROBE_TRAIN.start
+TEST_SEED0 = seeds.PROBE_TEST.start
 KINDS = ('tabletop', 'bin', 'shelf', 'room')
 SMALL_KINDS = ('tabletop', 'bin', 'shelf')
 SETTINGS = {
@@ -50,7 +51,7 @@ SETTINGS = {
     'b': 'image only (metric inputs withheld)',
     'c': 'relative (tokens of (a), scale-normalised)',
 }
-DEFAULT_PROBE_WEIGHTS = os.path.join(os.path.dirname(__file__), 'weights', 'probe.safetensors')
+from magp_ros.weights import DEFAULT_PROBE_WEIGHTS  # noqa: E402
 
 
 # --------------------------------------------------------------------------- the head
@@ -256,7 +257,7 @@ def load_head(path=None):
     path = path or DEFAULT_PROBE_WEIGHTS
     if not os.path.isfile(path):
         raise FileNotFoundError(f'probe head weights not found: {path} (make them with '
-                                f'`python -m magp_ros.probe --save-head {path}`)')
+                                f'`python -m magp_ros.training.probe --save-head {path}`)')
     with safe_open(path, framework='pt') as f:
         md = f.metadata() or {}
         state = {k: f.get_tensor(k) for k in f.keys()}
@@ -288,7 +289,7 @@ def _weights_tag(rec, weights):
 
 def render_scene(seed, kind, width, height):
     """Synthetic 2-view scene and the record the probe keeps of it (no tokens yet)."""
-    from magp_ros.synth import sample_views
+    from magp_ros.training.synth import sample_views
 
     s = sample_views(seed, 2, width, height, kind)
     objs = s['objects']
@@ -352,7 +353,7 @@ def pick_targets(rec, min_frac, grid=None):
 
 
 def compute_tokens(rec, s, seed):
-    from magp_ros.synth import simulate_depth_sensor
+    from magp_ros.training.synth import simulate_depth_sensor
 
     rng = np.random.default_rng([seed, 11])
     depth = [simulate_depth_sensor(s['depth'][v], s['rgb'][v], rng, 'realistic', normal=s['normal'][v], K=s['K'][v])
@@ -642,7 +643,7 @@ def verdict(results):
 
 def run(args, log=print):
     torch.set_num_threads(int(args.threads))
-    from magp_ros.reconstructor import Reconstructor
+    from magp_ros.engine.reconstructor import Reconstructor
 
     t0 = time.perf_counter()
     torch.manual_seed(0)  # only matters for weights='random'
@@ -718,7 +719,7 @@ def add_arguments(p):
 
 
 def main(argv=None):
-    p = add_arguments(argparse.ArgumentParser(prog='python -m magp_ros.probe', description=__doc__.split('\n')[0]))
+    p = add_arguments(argparse.ArgumentParser(prog='python -m magp_ros.training.probe', description=__doc__.split('\n')[0]))
     args = p.parse_args(argv)
     run(args)
     return 0

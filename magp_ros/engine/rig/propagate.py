@@ -1,8 +1,8 @@
 """Quasi-dense depth for a posed pair from its verified feature matches: seeded growth.
 
-Feature triangulation (`magp_ros.triangulate`) leaves a view of a wide-baseline rig (head +
+Feature triangulation (`magp_ros.engine.rig.triangulate`) leaves a view of a wide-baseline rig (head +
 wrist) with a few dozen to a few hundred samples, and semi-global matching fails there
-(`magp_ros.stereo`: its fronto-parallel windows foreshorten). Matches are not needed
+(`magp_ros.engine.rig.stereo`: its fronto-parallel windows foreshorten). Matches are not needed
 everywhere, though: a verified sample's neighbours on the same surface lie at nearly its
 depth. Growth (as in Lhuillier and Quan's quasi-dense matching) tries, at each unassigned
 cell of a lattice next to assigned ones, its neighbours' points continued on a few surface
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from magp_ros import triangulate as tri
+from magp_ros.engine.rig import triangulate as tri
 
 CELLS = 64           # lattice cells across the grey image's long side (`triangulate.grey_image`):
                      # finer added nothing the network's input resolution keeps, at more cost

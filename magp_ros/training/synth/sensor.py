@@ -54,7 +54,7 @@ def simulate_depth_sensor(depth, rgb, rng, mode, density=None, normal=None, K=No
       'sparse'    - exact depth at random pixels, `density` (default rng-uniform 1-5%).
       'scanlines' - LiDAR-like: rows every few pixels, subsampled columns, range-limited.
       'dense'     - true depth with small noise (0.1% z).
-      'features'  - what `magp_ros.triangulate` gives a posed view without depth: 20-400 samples
+      'features'  - what `magp_ros.engine.rig.triangulate` gives a posed view without depth: 20-400 samples
                     at textured pixels (drawn by image gradient), only inside `region` (bool
                     (H,W), the pixels another camera sees; default all), noise 0.2-2 % and
                     0-15 % gross outliers (wrong matches), `density` overriding the count.

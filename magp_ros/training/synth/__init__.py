@@ -1,6 +1,6 @@
 """Synthetic multi-view scenes with metric ground truth, deterministic by seed.
 
-    from magp_ros.synth import sample_views, simulate_depth_sensor
+    from magp_ros.training.synth import sample_views, simulate_depth_sensor
     s = sample_views(seed=0, n_views=2, width=128, height=96, kind='tabletop')
     d = simulate_depth_sensor(s['depth'][0], s['rgb'][0], np.random.default_rng(0), 'realistic',
                               normal=s['normal'][0], K=s['K'][0])

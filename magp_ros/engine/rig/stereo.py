@@ -1,7 +1,7 @@
 """Dense metric depth of a posed stereo pair: semi-global matching on the pair rectified with
 the given cameras.
 
-Feature triangulation (`magp_ros.triangulate`) gives a view a few hundred to a few thousand
+Feature triangulation (`magp_ros.engine.rig.triangulate`) gives a view a few hundred to a few thousand
 samples, and the network completes the rest from them. Two cameras side by side that look
 the same way (a stereo head, two cameras on one bar) can do much better: rectified with the
 given poses, every textured pixel is matched along its row. Depth is then f B / disparity

@@ -16,8 +16,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from magp_ros.fill import SPARSE_FRACTION, depth_prior
-from magp_ros.model import MAGP, MAGPConfig
+from magp_ros.engine.rig.fill import SPARSE_FRACTION, depth_prior
+from magp_ros.engine.geometry import backproject, scale_intrinsics  # noqa: F401  (backproject: the Reconstructor's API)
+from magp_ros.engine.model import MAGP, MAGPConfig
 
 DEFAULT_RESOLUTION = 192  # model input width; height follows the aspect ratio
 # Largest view accepted: the outputs are at the input resolution (~20 bytes a pixel kept, a few
@@ -51,36 +52,6 @@ def _per_view(x, v, name):
     if len(x) != v:
         raise ValueError(f"{name}: got {len(x)} entries for {v} views (give None or one entry per view)")
     return x
-
-
-def scale_intrinsics(K, sx, sy):
-    """K for an image resized by (sx, sy), pixel centres at integer coordinates (OpenCV)."""
-    K = np.asarray(K, dtype=np.float64).copy()
-    K[0, 0] *= sx
-    K[1, 1] *= sy
-    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return K
-
-
-def backproject(depth, K, cam_to_world):
-    """depth (H,W) metres, K (3,3), cam_to_world (4,4) -> world points (H,W,3) float32; NaN
-    stays NaN. Each world coordinate is (R K^-1 (u, v, 1))_j z + t_j, its ray built from one row
-    and one column of offsets; computed per coordinate on contiguous (H,W) planes, since numpy's
-    loops over a trailing axis of 3 run ~4x slower."""
-    h, w = depth.shape
-    R = np.asarray(cam_to_world, np.float64)[:3, :3]
-    t = np.asarray(cam_to_world, np.float64)[:3, 3].astype(np.float32)
-    x = (np.arange(w) - K[0, 2]) / K[0, 0]
-    y = (np.arange(h) - K[1, 2]) / K[1, 1]
-    z = np.asarray(depth, np.float32)
-    out = np.empty((h, w, 3), np.float32)
-    for j in range(3):
-        plane = (x * R[j, 0]).astype(np.float32)[None] + (y * R[j, 1] + R[j, 2]).astype(np.float32)[:, None]
-        plane *= z
-        plane += t[j]
-        out[..., j] = plane
-    return out
 
 
 HOLES_AT_PIXELS = 0.25  # views with at most this share of holes are corrected at the holes only
@@ -244,13 +215,13 @@ def rig_depth(images, K, T, D, cache=None):
     """{view: (depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
     that have K and a pose but no depth, when another view is posed: every pixel of the posed
     depth views carried in (nearest first), features triangulated against the other posed
-    views where none landed (`magp_ros.triangulate`; `cache` as for its `metric_evidence`)
-    and grown from there across wide baselines (`magp_ros.propagate`, `growth_pairs`),
+    views where none landed (`magp_ros.engine.rig.triangulate`; `cache` as for its `metric_evidence`)
+    and grown from there across wide baselines (`magp_ros.engine.rig.propagate`, `growth_pairs`),
     and where still nothing is, the depth of stereo pairs among the views without depth
     (`stereo_pairs`): a pair's own views get it directly, the others carried in like a depth
     camera's. The sample count is the number of pixels with depth."""
-    from magp_ros import propagate
-    from magp_ros import triangulate as tri
+    from magp_ros.engine.rig import propagate
+    from magp_ros.engine.rig import triangulate as tri
 
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
     need = [i for i in posed if D[i] is None]
@@ -392,14 +363,14 @@ STEREO_SCALE_SAMPLES = 20     # triangulated features on a stereo view that set 
 
 def growth_pairs(T, D, need, posed):
     """Ordered pairs (i, j) whose triangulated samples in view i are grown against view j
-    (`magp_ros.propagate`): i without depth, j posed without dense depth (a depth camera's is
+    (`magp_ros.engine.rig.propagate`): i without depth, j posed without dense depth (a depth camera's is
     carried in whole), not a stereo pair (semi-global matching covers those), and of those
     the j whose optical axis is nearest i's: the most overlap and the least foreshortening.
     (Every partner, on validation rigs at 320x240: 3 views δ<1.25 0.703 -> 0.707 for 0.36 ->
     0.46 s a call, 4 views 0.773 -> 0.777 for 0.6 -> 0.9 s; the growth is carried into every
     view anyway.)"""
-    from magp_ros import stereo
-    from magp_ros import triangulate as tri
+    from magp_ros.engine.rig import stereo
+    from magp_ros.engine.rig import triangulate as tri
 
     pairs = []
     for i in need:
@@ -414,12 +385,12 @@ def growth_pairs(T, D, need, posed):
 def stereo_pairs(images, K, T, views, evidence, cache):
     """{view: depth (H,W), NaN where unmatched} for the views in `views` (posed, without
     depth) that form a stereo pair with another of them: the left view's depth by semi-global
-    matching (`magp_ros.stereo.pair_depth`, searched from a little nearer than its nearest
+    matching (`magp_ros.engine.rig.stereo.pair_depth`, searched from a little nearer than its nearest
     triangulated sample to twice its farthest) and scaled to its triangulated features where
     at least STEREO_SCALE_SAMPLES lie on it, the right view's that depth carried over
     (`transfer_depth`)."""
-    from magp_ros import stereo
-    from magp_ros import triangulate as tri
+    from magp_ros.engine.rig import stereo
+    from magp_ros.engine.rig import triangulate as tri
 
     # not the feature matching's denoised greys: semi-global matching aggregates its own
     # costs, and smoothing only blunts it (noise std 2, 46 validation stereo scenes: depth
@@ -463,8 +434,8 @@ class Reconstructor:
     first pass's depth, the network's guess of a scale images cannot give); False leaves them
     to the network alone.
     `relpose`: give views without extrinsics the pose found from matched features
-    (`magp_ros.relpose`) where it is well supported; False keeps the camera head's.
-    `mono`: the monocular shape prior (`magp_ros.mono`) for views without depth: far from
+    (`magp_ros.engine.rig.relpose`) where it is well supported; False keeps the camera head's.
+    `mono`: the monocular shape prior (`magp_ros.engine.mono`) for views without depth: far from
     sparse samples, averaged in near them, and whole where there are none; a weights path,
     None (shipped, if present) or False (the network's depth there).
     `bf16`: autocast the network to bfloat16 (None: where the CPU has native bf16; the plane
@@ -504,7 +475,7 @@ class Reconstructor:
         if mono is False:
             self.mono = None
         else:
-            from magp_ros.mono import load_mono
+            from magp_ros.engine.mono import load_mono
 
             self.mono = load_mono(mono)
         w, h = self.model_size(4 / 3)
@@ -779,28 +750,28 @@ class Reconstructor:
                 "tokens": out["tokens"].float()[0].cpu().numpy(), "scale": s, "scale_mode": int(out["scale_mode"][0])}
 
     def _monocular_shape(self, images, depth, views):
-        """{view: depth (H,W)} for `views`: the shape prior's (`magp_ros.mono`) at the median
+        """{view: depth (H,W)} for `views`: the shape prior's (`magp_ros.engine.mono`) at the median
         of the network's depth `depth` (V,H,W), its guess of the unit; {} without a shape prior."""
         if self.mono is None or not views:
             return {}
-        from magp_ros.mono import relative_depth
+        from magp_ros.engine.mono import relative_depth
 
         rel = relative_depth(self.mono, [images[i] for i in views])
         return {i: rel[k] * np.float32(np.median(depth[i])) for k, i in enumerate(views)}
 
     @staticmethod
     def _poses_from_matches(images, K_in, T_in, D, K_out, T_out, ref):
-        """Views without extrinsics get their pose from matched features (`magp_ros.relpose`)
+        """Views without extrinsics get their pose from matched features (`magp_ros.engine.rig.relpose`)
         against each posed view, where enough matches support it: of the supported estimates,
         a metric one (the posed view or this one has depth) before one known only in
         direction, then the one with the most matches. The camera head's prediction stays
         otherwise. A translation known only in direction takes its length from the depth
-        either view has (`relpose.metric_scale`), else keeps the network's. Views without K
+        either view has (`relpose.translation_length`), else keeps the network's. Views without K
         take the focal length the estimate found. Updates K_out and T_out in place; returns
         {view: supporting matches}."""
         import cv2
 
-        from magp_ros import relpose
+        from magp_ros.engine.rig import relpose
 
         done = {}
         feats = {}
@@ -820,7 +791,7 @@ class Reconstructor:
                     r = None     # an estimator failed on degenerate matches
                 if r is not None and r["reliable"]:
                     # a translation known in direction only: its length from depth either view has
-                    k = None if r["metric"] else relpose.metric_scale(r, D[j], D[i])
+                    k = None if r["metric"] else relpose.translation_length(r, D[j], D[i])
                     key = (r["metric"] or k is not None, r["n_inl"])
                     if best is None or key > best[0]:
                         best = (key, j, r, k)

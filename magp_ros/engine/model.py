@@ -510,7 +510,7 @@ class MAGP(nn.Module):
         """images (B,V,3,H,W) in [0,1]; K (B,V,3,3) model-input pixels (ignored where not
         k_mask (B,V)); cam_to_world (B,V,4,4) metres (ignored where not pose_mask (B,V));
         depth (B,V,H,W) metres, <= 0 or NaN invalid. depth_prior (B,V,H,W) metres: the given
-        depth completed by `magp_ros.fill.depth_prior` (<= 0 where a view has none), with
+        depth completed by `magp_ros.engine.rig.fill.depth_prior` (<= 0 where a view has none), with
         prior_dist (B,V,H,W) the pixel distance to the nearest measurement; without them a
         coarser pyramid fill is used.
 
