@@ -27,12 +27,12 @@ depth or pose as missing, listing it in ``result.problems``.
 from collections import deque
 from dataclasses import dataclass, field
 import os
-import re
 import time
 
 import numpy as np
 
 import msg_adapters
+from magp_ros.engine.errors import InputError
 from magp_ros.engine.geometry import scale_intrinsics
 from msg_adapters import MessageFormatError
 from magp_ros.sync import ApproximateTimeSynchronizer, NearestCache, OutOfOrderError, \
@@ -579,10 +579,10 @@ class Pipeline:
         t1 = time.perf_counter()
         try:
             out = self.rec(images, K=Ks, cam_to_world=Ts, depth=depths, points=False)
-        except ValueError as exc:
-            m = re.search(r'view (\d+)', str(exc))
-            cam = input_set.cameras[int(m.group(1))].name if m and int(
-                m.group(1)) < len(views) else input_set.cameras[0].name
+        except ValueError as exc:     # InputError names the view at fault; other failures: the set's
+            view = exc.view if isinstance(exc, InputError) else None
+            at = view if view is not None and view < len(views) else 0
+            cam = input_set.cameras[at].name
             problems.append(Problem(cam, 'model', '', 'model', f'model refused the input: {exc}'))
             raise SkippedSet(problems) from None
         t2 = time.perf_counter()

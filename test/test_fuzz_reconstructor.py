@@ -20,6 +20,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+from magp_ros.engine import inputs
 from magp_ros.engine import reconstructor as R
 
 EXAMPLES = int(os.environ.get('MAGP_FUZZ_EXAMPLES', '200'))
@@ -320,7 +321,7 @@ def test_reconstructor_bad_inputs_refused_or_answered():
 @st.composite
 def huge_shapes(draw):
     h = draw(st.integers(1, 1 << 22))
-    w = draw(st.integers(R.MAX_PIXELS // h + 1, R.MAX_PIXELS // h + 1000))
+    w = draw(st.integers(inputs.MAX_PIXELS // h + 1, inputs.MAX_PIXELS // h + 1000))
     return h, w
 
 
@@ -330,7 +331,7 @@ def prop_huge_images(shape, v):
     """Views over MAX_PIXELS are zero-copy broadcasts here (no memory behind them): the
     refusal must come before the Reconstructor allocates anything of that size."""
     h, w = shape
-    assert h * w > R.MAX_PIXELS
+    assert h * w > inputs.MAX_PIXELS
     good = np.zeros((24, 32, 3), np.uint8)
     huge = np.broadcast_to(np.zeros((1, 1, 3), np.uint8), (h, w, 3))
     views = [good] * (v - 1) + [huge]
@@ -379,7 +380,7 @@ def test_regressions(kwargs, message):
 def test_non_finite_results_are_refused_not_returned():
     out = {k: np.zeros((2, 3)) for k in ('depth', 'confidence', 'K', 'cam_to_world', 'points',
                                          'tokens')}
-    assert R.check_finite(out) is out
+    assert inputs.check_finite(out) is out
     out['points'][1, 2] = np.inf
     with pytest.raises(ValueError, match=r'^view 1: the points computed is not finite'):
-        R.check_finite(out)
+        inputs.check_finite(out)

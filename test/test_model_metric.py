@@ -128,11 +128,11 @@ def test_filled_holes_are_less_confident_than_measured_pixels(rec, scene):
     """With depth given, the network is about as sure of its fill in the holes as of the
     measured pixels; the published confidence puts the holes below them (by the error
     factor measured for each kind of input), so a threshold drops fills before measurements."""
-    from magp_ros.engine import reconstructor
+    from magp_ros.engine import confidence
 
     imgs, K, T, D = _inputs(scene, COMBOS["2 views, K + pose + depth"])   # realistic, sparse 3 %
     out = rec(imgs, K=K, cam_to_world=T, depth=D)
-    for v, k in ((0, reconstructor.FILL_ERROR_FACTOR[1]), (1, reconstructor.FILL_ERROR_FACTOR[0])):
+    for v, k in ((0, confidence.FILL_ERROR_FACTOR[1]), (1, confidence.FILL_ERROR_FACTOR[0])):
         valid = np.isfinite(D[v])
         assert 0 < valid.mean() < 1
         c = out["confidence"][v]
@@ -141,13 +141,13 @@ def test_filled_holes_are_less_confident_than_measured_pixels(rec, scene):
     conf = np.full((4, 5), 40.0, np.float32)
     valid = np.zeros((4, 5), bool)
     valid[0] = True                                          # 25 %: dense input with holes
-    f = reconstructor.filled_confidence(conf, valid)
+    f = confidence.filled_confidence(conf, valid)
     np.testing.assert_array_equal(f[valid], 40.0)
-    np.testing.assert_allclose(f[~valid], 40.0 / reconstructor.FILL_ERROR_FACTOR[1], rtol=1e-6)
+    np.testing.assert_allclose(f[~valid], 40.0 / confidence.FILL_ERROR_FACTOR[1], rtol=1e-6)
     valid[:] = False
     valid[0, 0] = True                                       # 5 %: sparse input
-    f = reconstructor.filled_confidence(conf, valid)
-    np.testing.assert_allclose(f[~valid], 40.0 / reconstructor.FILL_ERROR_FACTOR[0], rtol=1e-6)
+    f = confidence.filled_confidence(conf, valid)
+    np.testing.assert_allclose(f[~valid], 40.0 / confidence.FILL_ERROR_FACTOR[0], rtol=1e-6)
 
 
 def _overlapping_scene(kind, rig):

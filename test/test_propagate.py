@@ -9,7 +9,7 @@ import pytest
 from magp_ros.training import eval as ev
 from magp_ros.engine.rig import propagate as pg
 from magp_ros.engine.rig import triangulate as tri
-from magp_ros.engine.reconstructor import rig_depth
+from magp_ros.engine.rig.depth import rig_depth
 
 
 def _seeds(s):
@@ -81,7 +81,7 @@ def test_rig_depth_of_a_wide_baseline_rig_has_more_metric_samples_with_growth(mo
 
 
 def test_stereo_pairs_and_depth_cameras_are_not_grown_against():
-    from magp_ros.engine.reconstructor import growth_pairs
+    from magp_ros.engine.rig.depth import growth_pairs
 
     stereo = ev.heldout_scene(1)                       # a stereo pair: semi-global matching's
     assert stereo["rig"] == "stereo"

@@ -8,7 +8,8 @@ import pytest
 from magp_ros.training import eval as ev
 from magp_ros.engine.rig import stereo
 from magp_ros.engine.rig import triangulate as tri
-from magp_ros.engine.reconstructor import Reconstructor, rig_depth
+from magp_ros.engine.reconstructor import Reconstructor
+from magp_ros.engine.rig.depth import rig_depth
 from magp_ros.training.synth import look_at, render, sample_scene
 
 

@@ -8,8 +8,10 @@ import pytest
 
 from magp_ros.training import eval as ev
 from magp_ros.engine.rig import triangulate as tri
-from magp_ros.engine import reconstructor
-from magp_ros.engine.reconstructor import Reconstructor, monocular_away_from_samples, rig_depth
+from magp_ros.engine import composition, confidence, reconstructor
+from magp_ros.engine.composition import monocular_away_from_samples
+from magp_ros.engine.reconstructor import Reconstructor
+from magp_ros.engine.rig.depth import rig_depth
 
 
 def _scene(i):
@@ -240,17 +242,17 @@ def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
     full = np.where(samples, gt, np.median(gt[samples])).astype(np.float32)   # a crude prior
     out = monocular_away_from_samples(mono, full, samples)
     d = cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)   # px to the nearest sample
-    near = d < reconstructor.SAMPLES_REACH[0] * w - 1
+    near = d < composition.SAMPLES_REACH[0] * w - 1
     assert near.mean() > 0.2
-    field = reconstructor.local_scale_field(mono, full, samples)
-    assert 0 < reconstructor.NEAR_MONO_WEIGHT < 1
-    a = reconstructor.NEAR_MONO_WEIGHT * np.clip(d / (reconstructor.NEAR_MONO_RAMP * w), 0, 1)
+    field = composition.local_scale_field(mono, full, samples)
+    assert 0 < composition.NEAR_MONO_WEIGHT < 1
+    a = composition.NEAR_MONO_WEIGHT * np.clip(d / (composition.NEAR_MONO_RAMP * w), 0, 1)
     expect = np.exp((1 - a) * np.log(full) + a * (np.log(mono) + field))
     np.testing.assert_allclose(out[near], expect[near], rtol=1e-5)
     np.testing.assert_allclose(out[samples], full[samples], rtol=1e-6)     # the samples are kept
     # the right third, far from every sample: mono's shape (drift included) at one scale, the
     # samples' median ratio (about 1/3, over the drift where they are)
-    far = (xx > 2 * w // 3) & (d > reconstructor.SAMPLES_REACH[1] * w + 1)
+    far = (xx > 2 * w // 3) & (d > composition.SAMPLES_REACH[1] * w + 1)
     assert far.mean() > 0.2
     k = out[far] / mono[far]
     assert k.std() / k.mean() < 0.01
@@ -278,7 +280,7 @@ def test_image_only_views_with_sparse_rig_samples_keep_the_prior_shape_whole():
     samples = np.zeros((3, 4), bool)
     samples[0, :3] = True
     full = mono * np.float32([[2.0, 3.0, 5.0, 9.0]])                  # sample ratios 2, 3, 5
-    np.testing.assert_allclose(reconstructor.prior_at_sample_scale(mono, full, samples), 3.0 * mono, rtol=1e-6)
+    np.testing.assert_allclose(composition.prior_at_sample_scale(mono, full, samples), 3.0 * mono, rtol=1e-6)
 
 
 def test_image_only_views_with_sparse_rig_samples_take_the_first_pass_shape_far_from_them(monkeypatch):
@@ -338,13 +340,13 @@ def test_composed_views_publish_the_accuracy_measured_for_the_composition():
     h, w = 240, 320
     samples = np.zeros((h, w), bool)
     samples[120, 20] = True
-    c = reconstructor.composed_confidence(samples)
+    c = confidence.composed_confidence(samples)
     acc = 1 - 1 / c                                         # the confidence head's terms
-    assert acc[120, 20] == pytest.approx(reconstructor.SAMPLE_ACCURACY[0][1], abs=1e-6)
+    assert acc[120, 20] == pytest.approx(confidence.SAMPLE_ACCURACY[0][1], abs=1e-6)
     row = acc[120, 20:]
     assert (np.diff(row) <= 1e-6).all() and row[-1] < 0.35  # falls along the row, away from it
-    none = reconstructor.composed_confidence(np.zeros((h, w), bool))
-    np.testing.assert_allclose(1 - 1 / none, reconstructor.PRIOR_ACCURACY, rtol=1e-5)
+    none = confidence.composed_confidence(np.zeros((h, w), bool))
+    np.testing.assert_allclose(1 - 1 / none, confidence.PRIOR_ACCURACY, rtol=1e-5)
 
     s = _scene(3)                                            # head+wrist: sparse rig samples
     calls = []
@@ -360,7 +362,7 @@ def test_composed_views_publish_the_accuracy_measured_for_the_composition():
         o = rec(list(s["rgb"]), K=list(s["K"]), cam_to_world=list(s["cam_to_world"]))
     assert len(calls) == 2
     for v in range(2):
-        np.testing.assert_allclose(o["confidence"][v], reconstructor.composed_confidence(calls[v]), rtol=1e-6)
+        np.testing.assert_allclose(o["confidence"][v], confidence.composed_confidence(calls[v]), rtol=1e-6)
     gt = s["depth"].astype(np.float64)
     half = ev.confident_half(o["confidence"])
     kept, dropped = (ev.depth_metrics(o["depth"], gt, m) for m in (half, ~half))

@@ -40,3 +40,38 @@ def backproject(depth, K, cam_to_world, dtype=np.float32):
         plane += t[j]
         out[..., j] = plane
     return out
+
+
+GRID = 2.0 ** -32      # inputs in the metric unit are rounded to this (about 2e-10 of the unit)
+
+
+def grid(x):
+    """x rounded to the GRID of the metric unit (float64)."""
+    return np.round(np.asarray(x, np.float64) / GRID) * GRID
+
+
+def metric_unit(T, D):
+    """The scene's own unit of length, from the given metric inputs only (so it scales with
+    them): the median of the given depths, else the mean distance of the posed cameras from
+    their centroid, else 1 (no metric input: nothing to normalise)."""
+    ds = [d.ravel() for d in D if d is not None]
+    if ds:
+        step = max(1, sum(len(d) for d in ds) // 40000)     # which pixels: not the scale
+        z = np.concatenate([d[::step] for d in ds])
+        z = z[np.isfinite(z)]
+        if len(z) == 0:                                      # all valid samples between the stride
+            z = np.concatenate([d[np.isfinite(d)] for d in ds])
+        return float(np.median(z))
+    c = np.array([t[:3, 3] for t in T if t is not None])
+    if len(c) >= 2:
+        spread = float(np.linalg.norm(c - c.mean(0), axis=1).mean())
+        if spread > 0:
+            return spread
+    return 1.0
+
+
+def in_unit(T, unit):
+    """cam_to_world T with its translation in `unit`, rounded to the grid."""
+    out = np.array(T, np.float64)
+    out[:3, 3] = grid(out[:3, 3] / unit)
+    return out

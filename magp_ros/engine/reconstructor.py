@@ -11,19 +11,22 @@ from __future__ import annotations
 
 import concurrent.futures
 import os
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from magp_ros.engine.rig.fill import SPARSE_FRACTION, depth_prior
-from magp_ros.engine.geometry import backproject, scale_intrinsics  # noqa: F401  (backproject: the Reconstructor's API)
+from magp_ros.engine.composition import monocular_away_from_samples, prior_at_sample_scale
+from magp_ros.engine.confidence import composed_confidence, filled_confidence
+from magp_ros.engine.geometry import backproject, in_unit, metric_unit, scale_intrinsics
+from magp_ros.engine.inputs import check_finite, check_inputs
 from magp_ros.engine.model import MAGP, MAGPConfig
+from magp_ros.engine.plan import Plan, Reconstruction
+from magp_ros.engine.rig.depth import rig_depth
+from magp_ros.engine.rig.fill import SPARSE_FRACTION, depth_prior
 
 DEFAULT_RESOLUTION = 192  # model input width; height follows the aspect ratio
-# Largest view accepted: the outputs are at the input resolution (~20 bytes a pixel kept, a few
-# times that while computing), so a bigger image is refused before anything is allocated.
-MAX_PIXELS = 1 << 25  # e.g. 8192 x 4096
 
 
 def limit_threads(n):
@@ -37,21 +40,6 @@ def limit_threads(n):
 
     torch.set_num_threads(n)
     threadpool_limits(limits=n, user_api="blas")
-
-
-def _per_view(x, v, name):
-    if x is None:
-        return [None] * v
-    if isinstance(x, np.ndarray) and x.ndim >= 1 and x.shape[0] == v and x.dtype != object:
-        x = list(x)
-    try:
-        x = list(x)
-    except TypeError:
-        raise ValueError(f"{name}: expected None or a list of {v} entries (one per view), got "
-                         f"{type(x).__name__}") from None
-    if len(x) != v:
-        raise ValueError(f"{name}: got {len(x)} entries for {v} views (give None or one entry per view)")
-    return x
 
 
 HOLES_AT_PIXELS = 0.25  # views with at most this share of holes are corrected at the holes only
@@ -76,69 +64,6 @@ def upsample_at(a, ys, xs, h0, w0):
     return top * (1 - wy) + bottom * wy
 
 
-def _float_array(x, i, name, dtype=np.float64):
-    try:
-        return np.asarray(x, dtype=dtype)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"view {i}: {name} is not a numeric array: {exc}") from None
-
-
-def check_image(im, i):
-    try:
-        im = np.asarray(im)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"view {i}: image is not an array: {exc}") from None
-    if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
-        raise ValueError(f"view {i}: image must be uint8 RGB (H,W,3), got {im.dtype} {im.shape}")
-    h, w = im.shape[:2]
-    if h < 1 or w < 1:
-        raise ValueError(f"view {i}: image is {w}x{h}, expected at least 1x1")
-    if h * w > MAX_PIXELS:
-        raise ValueError(f"view {i}: image is {w}x{h} = {h * w} pixels, more than the {MAX_PIXELS} "
-                         f"a view may have (outputs are at the input size); downscale it first")
-    return im
-
-
-def check_pose(T, i):
-    T = _float_array(T, i, "cam_to_world")
-    if T.shape != (4, 4):
-        raise ValueError(f"view {i}: cam_to_world must be 4x4, got shape {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise ValueError(f"view {i}: cam_to_world has non-finite values")
-    if np.abs(T[3] - (0, 0, 0, 1)).max() > 1e-9:
-        raise ValueError(f"view {i}: cam_to_world bottom row is {T[3].tolist()}, expected [0, 0, 0, 1]")
-    R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0:
-        raise ValueError(f"view {i}: cam_to_world rotation is not a proper rotation (R^T R != I or det < 0)")
-    return T
-
-
-def check_K(K, i):
-    K = _float_array(K, i, "K")
-    if K.shape != (3, 3):
-        raise ValueError(f"view {i}: K must be 3x3, got shape {K.shape}")
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or abs(np.linalg.det(K)) < 1e-12:
-        raise ValueError(f"view {i}: K is singular or has fx/fy <= 0 or non-finite entries: {K.tolist()}")
-    if np.abs(K[2] - (0, 0, 1)).max() > 1e-9:
-        raise ValueError(f"view {i}: K third row is {K[2].tolist()}, expected [0, 0, 1] (pinhole)")
-    return K
-
-
-def check_finite(out):
-    """Refuse a result with NaN/Inf (inputs beyond float32, or given poses and depths of wildly
-    different scale overflow the network) rather than return it."""
-    for key in ("depth", "confidence", "K", "cam_to_world", "points", "tokens"):
-        a = out[key]
-        if a is None:
-            continue
-        bad = [i for i in range(a.shape[0]) if not np.isfinite(a[i]).all()]
-        if bad:
-            raise ValueError(f"view {bad[0]}: the {key} computed is not finite (views {bad}); the given "
-                             "K, cam_to_world or depth are out of range or of inconsistent scale "
-                             "(e.g. cameras kilometres apart around depths of millimetres)")
-    return out
-
-
 def cpu_has_bf16():
     """True on CPUs with native bf16 matrix instructions (AVX512-BF16 or AMX), where bf16 autocast
     is faster; on others it is emulated and slower."""
@@ -148,39 +73,6 @@ def cpu_has_bf16():
     except OSError:
         return False
     return "amx_bf16" in flags or "avx512_bf16" in flags
-
-
-GRID = 2.0 ** -32      # inputs in the metric unit are rounded to this (about 2e-10 of the unit)
-
-
-def _grid(x):
-    return np.round(np.asarray(x, np.float64) / GRID) * GRID
-
-
-def metric_unit(T, D):
-    """The scene's own unit of length, from the given metric inputs only (so it scales with
-    them): the median of the given depths, else the mean distance of the posed cameras from
-    their centroid, else 1 (no metric input: nothing to normalise)."""
-    ds = [d.ravel() for d in D if d is not None]
-    if ds:
-        step = max(1, sum(len(d) for d in ds) // 40000)     # which pixels: not the scale
-        z = np.concatenate([d[::step] for d in ds])
-        z = z[np.isfinite(z)]
-        if len(z) == 0:                                      # all valid samples between the stride
-            z = np.concatenate([d[np.isfinite(d)] for d in ds])
-        return float(np.median(z))
-    c = np.array([t[:3, 3] for t in T if t is not None])
-    if len(c) >= 2:
-        spread = float(np.linalg.norm(c - c.mean(0), axis=1).mean())
-        if spread > 0:
-            return spread
-    return 1.0
-
-
-def _in_unit(T, unit):
-    out = np.array(T, np.float64)
-    out[:3, 3] = _grid(out[:3, 3] / unit)
-    return out
 
 
 def depth_to_model(d, w, h):
@@ -205,225 +97,7 @@ def depth_to_model(d, w, h):
     return out
 
 
-def _pixels(uv, shape):
-    """(rows, cols) of the pixels nearest the points uv (M,2), clipped to an image of `shape`."""
-    h, w = shape
-    return np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
-
-
-def rig_depth(images, K, T, D, cache=None):
-    """{view: (depth (H,W) float32 metres, NaN elsewhere, sample count)} for the views
-    that have K and a pose but no depth, when another view is posed: every pixel of the posed
-    depth views carried in (nearest first), features triangulated against the other posed
-    views where none landed (`magp_ros.engine.rig.triangulate`; `cache` as for its `metric_evidence`)
-    and grown from there across wide baselines (`magp_ros.engine.rig.propagate`, `growth_pairs`),
-    and where still nothing is, the depth of stereo pairs among the views without depth
-    (`stereo_pairs`): a pair's own views get it directly, the others carried in like a depth
-    camera's. The sample count is the number of pixels with depth."""
-    from magp_ros.engine.rig import propagate
-    from magp_ros.engine.rig import triangulate as tri
-
-    posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
-    need = [i for i in posed if D[i] is None]
-    if len(posed) < 2 or not need:
-        return {}
-    cache = {} if cache is None else cache
-    evidence = tri.metric_evidence(images, K, T, D, need, cache)
-    for i, (uv, z) in evidence.items():
-        keep = tri.neighbour_consistent(uv, z)
-        evidence[i] = (uv[keep], z[keep])
-    pairs = growth_pairs(T, D, need, posed)
-    evidence = propagate.densify(images, K, T, evidence, pairs, cache.setdefault('greys', {}))
-    dense = stereo_pairs(images, K, T, need, evidence, cache)
-    out = {}
-    for i, (uv, z) in evidence.items():
-        h, w = images[i].shape[:2]
-        d = tri.carried_depth(K, T, D, i, (h, w))
-        d = np.full((h, w), np.nan, np.float32) if d is None else d
-        # triangulated samples where no depth view's measurement landed
-        r, c = _pixels(uv, (h, w))
-        free = np.isnan(d[r, c])
-        d[r[free], c[free]] = z[free]
-        if i in dense:
-            np.copyto(d, dense[i], where=np.isnan(d))
-        elif dense:
-            # a view beside a stereo pair (a wrist camera) gets the pair's depth carried in,
-            # as from a depth camera
-            carried = tri.carried_depth(K, T, [dense.get(j) for j in range(len(images))], i, (h, w))
-            if carried is not None:
-                np.copyto(d, carried, where=np.isnan(d))
-        n = int(np.isfinite(d).sum())
-        if n < tri.MIN_POINTS:
-            continue
-        out[i] = (d, n)
-    return out
-
-
-SCALE_FIELD_SIGMA = 0.04   # of the image's long side: the reach of one sample's local scale
-SCALE_FIELD_FLOOR = 1e-3   # sample weight (of its densest) below which the median scale takes over
-SAMPLES_REACH = (0.1, 0.15)  # of the long side: the pass given the samples counts to this distance
                              # from a sample, the monocular depth alone from this one
-NEAR_MONO_WEIGHT = 0.5     # near the samples: this share (in log depth) is the scaled monocular depth,
-NEAR_MONO_RAMP = 0.05      # from this distance (of the long side); it rises from 0 at a sample
-# (validation scenes 10^6 + j, j < 120, image+camera: the near share 0 -> 0.5 took delta<1.25
-#  0.712 -> 0.717, but delta<1.03 0.459 -> 0.443 (the prior is coarser than the samples it is
-#  scaled to); ramped in over 0.05, 0.716 and 0.457. A wider field, sigma 0.08, added +0.004
-#  on validation but cost the room bag 0.022, so it stays 0.04)
-
-
-# The network reads sparse samples as given depth and is as sure of its depth far from them as
-# at them (validation, image+camera: its 1 - 1/confidence was 0.99 at every distance, while the
-# composed depth's accuracy fell 0.95 -> 0.3; within a distance band it did not rank the
-# error). So a view composed with the shape prior publishes the accuracy measured for the
-# composition: exp(-10 |log error|) (what the confidence head is trained to predict, as
-# 1 - 1/confidence) against the distance to the nearest sample, in the long side's fractions
-# (validation scenes 10^6 + j, j < 120, image+camera, session 20's prior; flat beyond 0.125,
-# where it measured 0.32-0.30), and PRIOR_ACCURACY where the prior's shape stands whole.
-SAMPLE_ACCURACY = ((0.0, 0.95), (0.0125, 0.88), (0.035, 0.54), (0.075, 0.39), (0.125, 0.32),
-                   (0.2, 0.32), (0.32, 0.30), (0.5, 0.30))
-PRIOR_ACCURACY = 0.062
-
-
-# With depth given, the network is as sure of its fill in the holes as of the measured pixels
-# (validation, 40 scenes: 1 - 1/confidence 0.988 in the holes of realistic depth, whose
-# measured accuracy is 0.635; 0.982 against 0.934 between sparse samples). Hole pixels keep its
-# ranking with their predicted error rate 1/confidence times the measured ratio of the two
-# error rates: (sparse input (< SPARSE_FRACTION valid), dense input with holes).
-FILL_ERROR_FACTOR = (3.7, 30.0)
-
-
-def filled_confidence(conf, valid):
-    """Confidence (H,W) of a view given depth (valid: bool (H,W), where it was): the network's
-    `conf` at the measured pixels, in the holes its error rate scaled by FILL_ERROR_FACTOR."""
-    k = FILL_ERROR_FACTOR[0] if valid.mean() < SPARSE_FRACTION else FILL_ERROR_FACTOR[1]
-    return np.where(valid, conf, np.maximum(np.float32(1.0), conf / np.float32(k))).astype(np.float32)
-
-
-def sample_distance(samples):
-    """Distance (H,W) of each pixel to the nearest sample (bool (H,W)), in pixels."""
-    import cv2
-
-    return cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)
-
-
-def composed_confidence(samples):
-    """Confidence (H,W) of a view composed by `monocular_away_from_samples` (samples bool
-    (H,W); none: the prior's shape whole), in the confidence head's terms: 1 / (1 - accuracy)."""
-    if not samples.any():
-        acc = np.full(samples.shape, PRIOR_ACCURACY, np.float32)
-    else:
-        knots, values = zip(*SAMPLE_ACCURACY)
-        acc = np.interp(sample_distance(samples) / max(samples.shape), knots, values).astype(np.float32)
-    return 1.0 / (1.0 - acc)
-
-
-def prior_at_sample_scale(mono, full, samples):
-    """`mono` (H,W) at one scale: the median ratio of `full` to it at the samples (bool (H,W))."""
-    return (mono * np.float32(np.median(full[samples] / mono[samples]))).astype(np.float32)
-
-
-def local_scale_field(mono, full, samples):
-    """log of the factor (H,W) that takes depth `mono` to `full` at the sample pixels
-    (bool (H,W)): each pixel's Gaussian-weighted mean log ratio of the samples around it,
-    their median far from every sample."""
-    import cv2
-
-    h, w = mono.shape
-    lr = np.log(np.maximum(full, 1e-12) / np.maximum(mono, 1e-12)).astype(np.float32)
-    g = float(np.median(lr[samples]))
-    m = samples.astype(np.float32)
-    # the field is smooth: built at up to 1/4 of the resolution (area sums keep the weights)
-    f = max(1, int(max(h, w) // 160))
-    small = (max(1, w // f), max(1, h // f))
-    sigma = SCALE_FIELD_SIGMA * max(small)
-    num, den = (cv2.GaussianBlur(cv2.resize(a, small, interpolation=cv2.INTER_AREA), (0, 0), sigma,
-                                 borderType=cv2.BORDER_REFLECT) for a in (m * (lr - g), m))
-    field = g + num / (den + SCALE_FIELD_FLOOR * float(den.max()) + 1e-30)
-    return cv2.resize(field, (w, h), interpolation=cv2.INTER_LINEAR)
-
-
-def monocular_away_from_samples(mono, full, samples):
-    """Depth (H,W) from `full` (a pass given sparse samples, bool (H,W)) and the monocular
-    depth `mono` scaled to the samples by `local_scale_field`. Near the samples, where `full`
-    interpolates between them as every view that sees them does, the two are averaged in log
-    depth (NEAR_MONO_WEIGHT, from NEAR_MONO_RAMP on; at the samples `full` alone, which keeps
-    them): their errors differ, so the mean is better than either. Farther out, where `full`
-    can only extrapolate the nearest samples, the scaled monocular depth alone; a linear blend
-    between SAMPLES_REACH's two distances."""
-    near, far = (r * max(mono.shape) for r in SAMPLES_REACH)
-    dist = sample_distance(samples)
-    wm = (NEAR_MONO_WEIGHT * np.clip(dist / (NEAR_MONO_RAMP * max(mono.shape)), 0.0, 1.0)
-          + (1 - NEAR_MONO_WEIGHT) * np.clip((dist - near) / (far - near), 0.0, 1.0))
-    log_mono = np.log(np.maximum(mono, 1e-12)) + local_scale_field(mono, full, samples)
-    return np.exp((1 - wm) * np.log(np.maximum(full, 1e-12)) + wm * log_mono).astype(np.float32)
-
-
-STEREO_SCALE_SAMPLES = 20     # triangulated features on a stereo view that set its scale
-
-
-def growth_pairs(T, D, need, posed):
-    """Ordered pairs (i, j) whose triangulated samples in view i are grown against view j
-    (`magp_ros.engine.rig.propagate`): i without depth, j posed without dense depth (a depth camera's is
-    carried in whole), not a stereo pair (semi-global matching covers those), and of those
-    the j whose optical axis is nearest i's: the most overlap and the least foreshortening.
-    (Every partner, on validation rigs at 320x240: 3 views δ<1.25 0.703 -> 0.707 for 0.36 ->
-    0.46 s a call, 4 views 0.773 -> 0.777 for 0.6 -> 0.9 s; the growth is carried into every
-    view anyway.)"""
-    from magp_ros.engine.rig import stereo
-    from magp_ros.engine.rig import triangulate as tri
-
-    pairs = []
-    for i in need:
-        cand = [j for j in posed
-                if j != i and not tri.carried_whole(D[j]) and np.linalg.norm(T[j][:3, 3] - T[i][:3, 3]) > 0
-                and not stereo.side_by_side(T[i], T[j]) and not stereo.side_by_side(T[j], T[i])]
-        if cand:
-            pairs.append((i, max(cand, key=lambda j: float(np.dot(T[i][:3, 2], T[j][:3, 2])))))
-    return pairs
-
-
-def stereo_pairs(images, K, T, views, evidence, cache):
-    """{view: depth (H,W), NaN where unmatched} for the views in `views` (posed, without
-    depth) that form a stereo pair with another of them: the left view's depth by semi-global
-    matching (`magp_ros.engine.rig.stereo.pair_depth`, searched from a little nearer than its nearest
-    triangulated sample to twice its farthest) and scaled to its triangulated features where
-    at least STEREO_SCALE_SAMPLES lie on it, the right view's that depth carried over
-    (`transfer_depth`)."""
-    from magp_ros.engine.rig import stereo
-    from magp_ros.engine.rig import triangulate as tri
-
-    # not the feature matching's denoised greys: semi-global matching aggregates its own
-    # costs, and smoothing only blunts it (noise std 2, 46 validation stereo scenes: depth
-    # delta<1.03 0.687 smoothed, 0.691 not)
-    greys = cache.setdefault('stereo_greys', {})
-    out = {}
-    for a in views:
-        for b in views:
-            if a == b or a in out or not stereo.side_by_side(T[a], T[b]):
-                continue
-            for k in (a, b):
-                if k not in greys:
-                    greys[k] = tri.grey_image(images[k], denoise=False)
-            (ga, fa), (gb, _) = greys[a], greys[b]
-            uv, z = evidence.get(a, (np.zeros((0, 2)), np.zeros(0)))
-            z_min = z_max = None
-            if len(z) >= tri.MIN_POINTS:
-                z_min = float(np.quantile(z, 0.01)) / 1.5
-                z_max = float(np.quantile(z, 0.99)) * stereo.MAX_DEPTH_SAMPLES
-            shape = images[a].shape[:2]
-            d = stereo.pair_depth(ga, gb, fa, K[a], K[b], T[a], T[b], shape, z_min, z_max)
-            if d is None or not np.isfinite(d).any():
-                continue
-            # sub-pixel disparities are biased by a scene-dependent 0.3-0.8 %; the triangulated
-            # features (sub-pixel keypoints, photometrically checked) are not, and set the scale
-            r, c = _pixels(uv, shape)
-            at = np.isfinite(d[r, c])
-            if at.sum() >= STEREO_SCALE_SAMPLES:
-                d *= np.float32(np.median(z[at] / d[r[at], c[at]]))
-            out[a] = d
-            if b not in out:
-                out[b] = tri.transfer_depth(d, K[a], T[a], K[b], T[b], images[b].shape[:2])
-    return out
 
 
 class Reconstructor:
@@ -507,148 +181,144 @@ class Reconstructor:
         h = max(p, int(round(self.resolution / aspect / p)) * p)
         return w, h
 
-    # ------------------------------------------------------------------ validation
-    def _check(self, images, K, cam_to_world, depth):
-        if isinstance(images, np.ndarray) and images.ndim == 4:
-            images = list(images)
-        try:
-            images = list(images)
-        except TypeError:
-            raise ValueError(f"images: expected a list of uint8 RGB arrays, got {type(images).__name__}") from None
-        if not images:
-            raise ValueError("images: need at least one view")
-        v = len(images)
-        h0, w0 = None, None
-        images = [check_image(im, i) for i, im in enumerate(images)]
-        for i, im in enumerate(images):
-            if h0 is None:
-                h0, w0 = im.shape[:2]
-            elif im.shape[:2] != (h0, w0):
-                raise ValueError(f"view {i}: image size {im.shape[1]}x{im.shape[0]} differs from view 0's {w0}x{h0}")
-        K = [None if k is None else check_K(k, i) for i, k in enumerate(_per_view(K, v, "K"))]
-        T = [None if t is None else check_pose(t, i) for i, t in enumerate(_per_view(cam_to_world, v, "cam_to_world"))]
-        D = []
-        for i, d in enumerate(_per_view(depth, v, "depth")):
-            if d is None:
-                D.append(None)
-                continue
-            with np.errstate(over="ignore"):  # float64 beyond float32 -> inf -> invalid
-                d = _float_array(d, i, "depth", np.float32)
-            if d.shape != (h0, w0):
-                raise ValueError(f"view {i}: depth shape {d.shape} does not match the image ({h0}, {w0})")
-            d = np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32)
-            D.append(d if np.isfinite(d).any() else None)
-        return images, K, T, D, (h0, w0)
-
     # ------------------------------------------------------------------ inference
+    def plan(self, K, cam_to_world, depth, points=True):
+        """The Plan the Reconstructor runs for these inputs (per view, None where not given)."""
+        return Plan.from_inputs(K, cam_to_world, depth, triangulate=self.triangulate,
+                                relpose=self.relpose, mono=self.mono is not None, points=points)
+
     @torch.inference_mode()
     def __call__(self, images, K=None, cam_to_world=None, depth=None, points=True):
         """See the module docstring; `points=False` skips the full-resolution point maps
-        (`points` is then None) for callers that back-project a subsample themselves."""
-        images, K_in, T_given, D_given, (h0, w0) = self._check(images, K, cam_to_world, depth)
-        v = len(images)
+        (`points` is then None) for callers that back-project a subsample themselves.
+        Returns a `Reconstruction`; raises `InputError` (a ValueError) naming the view at fault."""
+        images, K_in, T_given, D_given, size = check_inputs(images, K, cam_to_world, depth)
+        plan = self.plan(K_in, T_given, D_given, points)
+        st = _Work(images=images, K_in=K_in, T_given=T_given, D_given=D_given, size=size, plan=plan)
+        for stage in plan.stages:
+            getattr(self, "_stage_" + stage)(st)
+        return check_finite(st.result)
+
+    def _stage_metric_unit(self, st):
         # everything below runs in a unit measured from the metric inputs, with translations
         # rounded to a fine grid of it: scaling the given translations and depths by any alpha
         # then gives the same numbers to work on, so every threshold (feature checks, the plane
         # sweep, bf16 rounding) decides the same way and f(I, K, R, a t, a D) = a f(I, K, R, t, D)
         # holds to float precision, not only approximately
-        unit = metric_unit(T_given, D_given)
-        T_in = [None if t is None else _in_unit(t, unit) for t in T_given]
+        st.unit = metric_unit(st.T_given, st.D_given)
+        st.T_in = [None if t is None else in_unit(t, st.unit) for t in st.T_given]
         # (depth: float64 division, then float32; the caller's own float32 rounding of a scaled
         # depth is below what any grid could undo)
-        D_in = [None if d is None else (d.astype(np.float64) / unit).astype(np.float32) for d in D_given]
-        given_depth = np.array([d is not None for d in D_in])
-        k_mask = np.array([k is not None for k in K_in])
-        p_mask = np.array([t is not None for t in T_in])
-        rig_points = {}
-        tri_cache = {}      # features and grey images, shared by both rig triangulations
-        if self.triangulate:
-            rig_points = rig_depth(images, K_in, T_in, D_in, cache=tri_cache)
-            D_in = [rig_points[i][0] if i in rig_points else D_in[i] for i in range(v)]
-        net = self._infer(images, K_in, T_in, D_in, (h0, w0))
-        K_out, T_out, ref = net["K"], net["cam_to_world"], net["ref"]
-        # the shape prior's depth for the views without depth whose samples are sparse or absent
-        sparse = [i for i in range(v) if D_given[i] is None
-                  and (i not in rig_points or rig_points[i][1] < SPARSE_FRACTION * h0 * w0)]
-        shape = self._monocular_shape(images, net["depth"], sparse)
-        first = net
-        matched = self._poses_from_matches(images, K_in, T_in, D_in, K_out, T_out, ref) if self.relpose else {}
-        if self.triangulate and matched:
-            # views posed by matching can be triangulated like a given rig (in the unit of the
-            # matched translations): their depth from those poses, then the network once more
-            # with it; poses and intrinsics stay the ones the depth was triangulated with
-            # (views with rig points have depth now: only the newly posed ones are triangulated)
-            extra = rig_depth(images, list(K_out), list(T_out), D_in, cache=tri_cache)
-            if extra:
-                rig_points.update(extra)
-                D_in = [extra[i][0] if i in extra else D_in[i] for i in range(v)]
-                net = self._infer(images, K_in, T_in, D_in, (h0, w0))
-                # the evidence the inputs carried, not the pass's
-                net["K"], net["cam_to_world"], net["scale_mode"] = K_out, T_out, first["scale_mode"]
+        st.D_in = [None if d is None else (d.astype(np.float64) / st.unit).astype(np.float32) for d in st.D_given]
+
+    def _stage_rig_depth(self, st):
+        st.rig_points = rig_depth(st.images, st.K_in, st.T_in, st.D_in, cache=st.tri_cache)
+        st.D_in = [st.rig_points[i][0] if i in st.rig_points else d for i, d in enumerate(st.D_in)]
+        st.ran.append("rig_depth")
+
+    def _stage_network(self, st):
+        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size)
+        st.first = st.net
+        st.K_out, st.T_out, st.ref = st.net["K"], st.net["cam_to_world"], st.net["ref"]
+        # the views without depth whose samples are sparse or absent (the shape prior's)
+        st.sparse = [i for i in range(st.v) if st.D_given[i] is None and not st.dense_samples(i)]
+        st.ran.append("network")
+
+    def _stage_shape_prior(self, st):
+        st.shape = self._monocular_shape(st.images, st.net["depth"], st.sparse)
+        st.ran.append("shape_prior")
+
+    def _stage_match_poses(self, st):
+        st.matched = self._poses_from_matches(st.images, st.K_in, st.T_in, st.D_in, st.K_out, st.T_out, st.ref)
+        st.ran.append("match_poses")
+
+    def _stage_second_pass(self, st):
+        # views posed by matching can be triangulated like a given rig (in the unit of the
+        # matched translations): their depth from those poses, then the network once more
+        # with it; poses and intrinsics stay the ones the depth was triangulated with
+        # (views with rig points have depth now: only the newly posed ones are triangulated)
+        if not st.matched:
+            return
+        extra = rig_depth(st.images, list(st.K_out), list(st.T_out), st.D_in, cache=st.tri_cache)
+        if not extra:
+            return
+        st.rig_points.update(extra)
+        st.D_in = [extra[i][0] if i in extra else d for i, d in enumerate(st.D_in)]
+        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size)
+        # the evidence the inputs carried, not the pass's
+        st.net["K"], st.net["cam_to_world"], st.net["scale_mode"] = st.K_out, st.T_out, st.first["scale_mode"]
+        st.second_pass = True
+        st.ran.append("second_pass")
+
+    def _stage_compose(self, st):
         # Sparse samples (wide baselines: not a stereo pair's dense matching) pin the network
         # only near them; farther out it extrapolates the nearest ones, and the shape prior,
         # scaled to the samples around, is better. Views without samples take the prior's
         # shape whole, at the network's median depth. Without a prior, from images alone, the
-        # first pass's shape stands in (MODEL_CARD, "Monocular shape prior"). From images alone
-        # the samples rest on matched poses, a few degrees off: bent to them locally the prior's
-        # shape got worse, so there it keeps its shape whole at their median scale (validation,
-        # aligned delta 0.760 -> 0.797; one factor per scene 0.647 -> 0.663).
-        images_alone_twice = first is not net and not (p_mask.sum() >= 2 or given_depth.any())
-        whole_at_sample_scale = images_alone_twice and bool(shape)
-        if not shape and images_alone_twice:
-            shape = {i: first["depth"][i] for i in sparse if i in rig_points}
+        # first pass's shape stands in. From images alone the samples rest on matched poses, a
+        # few degrees off: there the prior keeps its shape whole at their median scale.
+        h0, w0 = st.size
+        shape = st.shape
+        whole_at_sample_scale = st.images_alone_twice and bool(shape)
+        if not shape and st.images_alone_twice:
+            shape = st.shape = {i: st.first["depth"][i] for i in st.sparse if i in st.rig_points}
         for i, mono in shape.items():
-            samples = np.isfinite(rig_points[i][0]) if i in rig_points else np.zeros((h0, w0), bool)
-            if i not in rig_points:
-                net["depth"][i] = mono
-            elif rig_points[i][1] >= SPARSE_FRACTION * h0 * w0:
+            samples = np.isfinite(st.rig_points[i][0]) if i in st.rig_points else np.zeros((h0, w0), bool)
+            if i not in st.rig_points:
+                st.net["depth"][i] = mono
+            elif st.dense_samples(i):
                 continue
             elif whole_at_sample_scale:
-                net["depth"][i] = prior_at_sample_scale(mono, net["depth"][i], samples)
+                st.net["depth"][i] = prior_at_sample_scale(mono, st.net["depth"][i], samples)
                 samples = np.zeros_like(samples)        # its confidence: the prior's shape whole
             else:
-                net["depth"][i] = monocular_away_from_samples(mono, net["depth"][i], samples)
-            net["conf"][i] = composed_confidence(samples)
-        if images_alone_twice:
-            # a second pass from images alone: the matched translations' length is the camera
-            # head's guess; the network's depth is the better-founded guess of the scale (as
-            # one pass would give it)
-            guess = np.stack([shape[i] if i in shape else first["depth"][i] for i in range(v)])
-            k = float(np.median(guess) / np.median(net["depth"]))
-            net["depth"] = net["depth"] * np.float32(k)
-            rel = np.linalg.inv(T_out[ref]) @ T_out            # about the reference view
-            rel[:, :3, 3] *= k
-            T_out = T_out[ref] @ rel
-        # back to metres; given inputs come back exactly as given
-        depth_out = net["depth"] * np.float32(unit)
-        T_out = T_out.copy()
-        T_out[:, :3, 3] *= unit
-        for i in range(v):
-            if T_given[i] is not None:
-                T_out[i] = T_given[i]
-            if D_given[i] is not None:
-                valid = np.isfinite(D_given[i])
-                np.copyto(depth_out[i], D_given[i], where=valid)
-                net["conf"][i] = filled_confidence(net["conf"][i], valid)
+                st.net["depth"][i] = monocular_away_from_samples(mono, st.net["depth"][i], samples)
+            st.net["conf"][i] = composed_confidence(samples)
+        st.ran.append("compose")
 
-        if points:
-            points = np.stack([backproject(depth_out[i], K_out[i], T_out[i]) for i in range(v)]).astype(np.float32, copy=False)
-        else:
-            points = None
-        tokens = self._geometry_tokens(net["tokens"], depth_out, K_out, T_out)
-        return check_finite({
-            "depth": depth_out,
-            "confidence": net["conf"],
-            "K": K_out,
-            "cam_to_world": T_out,
-            "points": points,
-            "tokens": tokens,
-            "scale": net["scale"] * unit,
-            "scale_mode": net["scale_mode"],
-            "rig_points": {i: int(n) for i, (_, n) in rig_points.items()},
-            "pose_matches": matched,
-            "given": {"K": k_mask, "pose": p_mask, "depth": given_depth},
-        })
+    def _stage_images_only_scale(self, st):
+        # a second pass from images alone: the matched translations' length is the camera
+        # head's guess; the network's depth is the better-founded guess of the scale (as one
+        # pass would give it)
+        if not st.images_alone_twice:
+            return
+        guess = np.stack([st.shape[i] if i in st.shape else st.first["depth"][i] for i in range(st.v)])
+        k = float(np.median(guess) / np.median(st.net["depth"]))
+        st.net["depth"] = st.net["depth"] * np.float32(k)
+        T_out, ref = st.T_out, st.ref
+        rel = np.linalg.inv(T_out[ref]) @ T_out            # about the reference view
+        rel[:, :3, 3] *= k
+        st.T_out = T_out[ref] @ rel
+        st.ran.append("images_only_scale")
+
+    def _stage_metres(self, st):
+        # back to metres; given inputs come back exactly as given
+        st.depth_out = st.net["depth"] * np.float32(st.unit)
+        st.T_out = st.T_out.copy()
+        st.T_out[:, :3, 3] *= st.unit
+        for i in range(st.v):
+            if st.T_given[i] is not None:
+                st.T_out[i] = st.T_given[i]
+            if st.D_given[i] is not None:
+                valid = np.isfinite(st.D_given[i])
+                np.copyto(st.depth_out[i], st.D_given[i], where=valid)
+                st.net["conf"][i] = filled_confidence(st.net["conf"][i], valid)
+        st.ran.append("metres")
+
+    def _stage_points(self, st):
+        st.points = np.stack([backproject(st.depth_out[i], st.K_out[i], st.T_out[i])
+                              for i in range(st.v)]).astype(np.float32, copy=False)
+        st.ran.append("points")
+
+    def _stage_tokens(self, st):
+        tokens = self._geometry_tokens(st.net["tokens"], st.depth_out, st.K_out, st.T_out)
+        st.ran.append("tokens")
+        st.result = Reconstruction(
+            depth=st.depth_out, confidence=st.net["conf"], K=st.K_out, cam_to_world=st.T_out,
+            points=st.points, tokens=tokens, scale=st.net["scale"] * st.unit,
+            scale_mode=st.net["scale_mode"],
+            rig_points={i: int(n) for i, (_, n) in st.rig_points.items()},
+            pose_matches=st.matched, given=st.given, plan=st.plan, stages=tuple(st.ran))
 
     def _infer(self, images, K_in, T_in, D_in, size):
         """One network pass at the model's resolution, brought back to the input resolution:
@@ -839,3 +509,53 @@ class Reconstructor:
             out[i, 1:, c:c + 3] = pw
             out[i, 1:, c + 3] = d.reshape(-1)
         return out
+
+
+@dataclass
+class _Work:
+    """What the stages of one call read and write (in the metric unit until `metres`)."""
+    images: list
+    K_in: list
+    T_given: list
+    D_given: list
+    size: tuple
+    plan: Plan
+    unit: float = 1.0
+    T_in: list = None
+    D_in: list = None
+    rig_points: dict = field(default_factory=dict)   # view -> (depth (H,W), sample count)
+    tri_cache: dict = field(default_factory=dict)    # features and greys, shared by both rig passes
+    net: dict = None
+    first: dict = None
+    K_out: np.ndarray = None
+    T_out: np.ndarray = None
+    ref: int = 0
+    sparse: list = field(default_factory=list)
+    shape: dict = field(default_factory=dict)
+    matched: dict = field(default_factory=dict)
+    second_pass: bool = False
+    depth_out: np.ndarray = None
+    points: np.ndarray = None
+    result: Reconstruction = None
+    ran: list = field(default_factory=lambda: ["metric_unit"])
+
+    @property
+    def v(self):
+        return len(self.images)
+
+    @property
+    def given(self):
+        return {"K": np.array([k is not None for k in self.K_in]),
+                "pose": np.array([t is not None for t in self.T_given]),
+                "depth": np.array([d is not None for d in self.D_given])}
+
+    def dense_samples(self, i):
+        """View i's rig samples are dense (a stereo pair's or a depth view's carried in)."""
+        h0, w0 = self.size
+        return i in self.rig_points and self.rig_points[i][1] >= SPARSE_FRACTION * h0 * w0
+
+    @property
+    def images_alone_twice(self):
+        """A second pass ran on poses matched from images alone (fewer than 2 posed views, no depth)."""
+        given = self.given
+        return self.second_pass and not (given["pose"].sum() >= 2 or given["depth"].any())
