@@ -9,7 +9,8 @@ EFFECTS = ('exposure', 'vignette', 'blur', 'noise', 'jpeg')
 
 
 def _exposure(x, rng):
-    lin = x ** 2.2 * np.exp(rng.uniform(-0.8, 0.6)) * np.exp(rng.normal(0, 0.06, 3))
+    stops = rng.choice([-1.0, 1.0]) * rng.uniform(0.15, 0.75)  # at least ~15 % brighter/darker
+    lin = x ** 2.2 * np.exp(stops) * np.exp(rng.normal(0, 0.06, 3))
     return np.clip(lin, 0, 1) ** (1 / 2.2)
 
 
@@ -48,11 +49,15 @@ def _jpeg(img, rng):
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
 
 
-def apply(img, rng):
-    """Returns the degraded copy of img (H,W,3) uint8 RGB and the list of effect names."""
-    chosen = [e for e in EFFECTS if rng.uniform() < 0.5]
-    if not chosen:
-        chosen = [EFFECTS[int(rng.integers(len(EFFECTS)))]]
+def apply(img, rng, only=None):
+    """Returns the degraded copy of img (H,W,3) uint8 RGB and the list of effect names.
+    only: apply exactly these effects (names from EFFECTS) instead of drawing them."""
+    if only is not None:
+        chosen = [e for e in EFFECTS if e in only]
+    else:
+        chosen = [e for e in EFFECTS if rng.uniform() < 0.5]
+        if not chosen:
+            chosen = [EFFECTS[int(rng.integers(len(EFFECTS)))]]
     x = img.astype(np.float32) / 255.0
     for name, fn in (('exposure', _exposure), ('vignette', _vignette), ('blur', _blur),
                      ('noise', _noise)):

@@ -96,7 +96,7 @@ def _pair(rng, scene, h, w):
         if i % 50 == 0:
             ratio = loguniform(rng, 0.1, 3.0)
         p, rad, n = _target(rng, scene)
-        th = np.radians(rng.uniform(0, min(60.0, np.degrees(np.arcsin(min(ratio, 1.0))))))
+        th = np.radians(min(60.0, np.degrees(np.arcsin(min(ratio, 1.0)))) * np.sqrt(rng.uniform()))
         d0 = loguniform(rng, *scene.dist) * (1.0 if ratio < 1 else rng.uniform(0.35, 1.0))
         d1 = d0 * (np.cos(th) + np.sqrt(max(ratio ** 2 - np.sin(th) ** 2, 0.0)))
         if d1 > 10.0:
