@@ -9,6 +9,12 @@ the executor thread, and a worker thread running the `Pipeline` on complete sets
 (callbacks never wait for the model; at most ``queue_depth`` sets wait, and one pushed out
 before the worker takes it counts as dropped). Diagnostics on /diagnostics at 1 Hz. Bad input
 is logged, throttled per topic and problem, and never stops the node.
+
+`magp_ros.params.RUNTIME_PARAMS` (slop, min_frame_period, max_rate, queue_depth, cloud_stride,
+publish_tokens) can be set while the node runs (``ros2 param set``); the others are read-only.
+A change is checked with the rest of the parameters (`Params.updated`) and takes effect from
+the next set on: the synchroniser's from the next image, the worker's from the next set it
+takes.
 """
 
 from collections import deque
@@ -21,13 +27,14 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rcl_interfaces.msg import SetParametersResult
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 import msg_adapters
-from magp_ros.params import NODE_NAME, declare_parameters
+from magp_ros.params import NODE_NAME, RUNTIME_PARAMS, declare_parameters
 from magp_ros.pipeline import InputAssembler, Pipeline, Problem, SetQueue, SkippedSet, \
     make_reconstructor, output_topics
 
@@ -95,7 +102,7 @@ class MagpNode(Node):
         self._last_problem = ''
         self._missing = {cam: [] for cam in p.cameras}
 
-        out_qos = QoSProfile(
+        self._out_qos = out_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=3,
             reliability=(ReliabilityPolicy.RELIABLE if p.output_reliability == 'reliable'
                          else ReliabilityPolicy.BEST_EFFORT))
@@ -114,9 +121,14 @@ class MagpNode(Node):
 
         self._cond = threading.Condition()
         self._pending = SetQueue(p.queue_depth)   # (set, queued, sync_s, arrival_s)
+        # What the worker runs the next set with (under _cond): runtime parameter changes
+        # reach the pipeline between two sets, never during one.
+        self._worker_params = p
         self._stopping = False
         self._worker = threading.Thread(target=self._work, name='magp_worker', daemon=True)
         self._worker.start()
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         # Wall-clock timer: diagnostics keep coming under use_sim_time without /clock.
         self.create_timer(1.0, self._diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -124,6 +136,48 @@ class MagpNode(Node):
         log.info(f'ready: cameras {list(p.cameras)}, inputs {resolved}, outputs '
                  f'{[self.resolve_topic_name(t) for t in self._pubs]} in '
                  f'{p.world_frame!r}; model input {self.pipeline.rec.input_size}')
+
+    # -- runtime parameters (executor thread) -------------------------------------------------
+
+    @staticmethod
+    def _ours(parameters):
+        return {prm.name: prm.value for prm in parameters if prm.name in RUNTIME_PARAMS}
+
+    def _check_parameters(self, parameters):
+        # rclpy has already refused read-only ones and values outside the descriptors' ranges;
+        # this checks the new values with all the others (and integers given for doubles).
+        changes = self._ours(parameters)
+        if changes:
+            try:
+                self.params.updated(changes)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters):
+        changes = self._ours(parameters)
+        if not changes:
+            return
+        p = self.params.updated(changes)
+        if p.publish_tokens and 'magp/tokens' not in self._pubs:
+            # started with publish_tokens false: the publisher comes when it is first needed
+            self._pubs['magp/tokens'] = self.create_publisher(
+                PointCloud2, 'magp/tokens', self._out_qos)
+        # The synchroniser and the assembler run on this thread: from the next message on.
+        self.assembler.params = p
+        self.assembler.sync.slop_ns = p.slop_ns
+        # sync.py takes min_period_ns at construction only; same per-key list it builds
+        self.assembler.sync._min_period = [p.min_frame_period_ns] * len(p.cameras)
+        with self._cond:
+            self._pending.depth = p.queue_depth
+            while len(self._pending) > p.queue_depth:   # the oldest waiting sets go
+                self._pending.take()
+                self.sets_dropped += 1
+            self._worker_params = p
+            self._cond.notify()
+        self.params = p
+        self.get_logger().info(
+            'parameters set: ' + ', '.join(f'{k}={v!r}' for k, v in sorted(changes.items())))
 
     # -- inputs (executor thread) -------------------------------------------------------------
 
@@ -175,11 +229,15 @@ class MagpNode(Node):
     # -- worker thread ------------------------------------------------------------------------
 
     def _work(self):
-        period = 1.0 / self.params.max_rate if self.params.max_rate > 0 else 0.0
         next_start = 0.0
+        last_start = None
         while True:
             with self._cond:
                 while not self._stopping:
+                    p = self._worker_params
+                    period = 1.0 / p.max_rate if p.max_rate > 0 else 0.0
+                    if last_start is not None:   # max_rate may have changed meanwhile
+                        next_start = last_start + period
                     now = time.monotonic()
                     if self._pending and now >= next_start:
                         break
@@ -192,8 +250,8 @@ class MagpNode(Node):
                 self.sets_dropped += dropped
                 input_set, queued, sync_s, arrival_s = item
                 self._busy = True
-            start = time.monotonic()
-            next_start = start + period
+                self.pipeline.params = p     # cloud_stride, publish_tokens: from this set on
+            start = last_start = time.monotonic()
             published = False
             try:
                 published = self._run(input_set, sync_s, start - queued, arrival_s)

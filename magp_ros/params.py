@@ -19,6 +19,7 @@ __all__ = [
     'EXTRINSICS_PREFIX',
     'NODE_NAME',
     'Params',
+    'RUNTIME_PARAMS',
     'ParamSpec',
     'SPECS',
     'declare_parameters',
@@ -40,76 +41,114 @@ TOPIC_PARAMS = {
 _ROS_PARAMS = ('use_sim_time', 'start_type_description_service')
 
 
+# Why a parameter that cannot change while the node runs needs a restart.
+_SUBSCRIPTIONS = 'needs a restart (the subscriptions are built at start)'
+_MODEL = 'needs a restart (the model is loaded at start)'
+_PUBLISHERS = 'needs a restart (the publishers are created at start)'
+_FRAMES = 'needs a restart (the extrinsics and pose topics are given in it)'
+
+
 @dataclass(frozen=True)
 class ParamSpec:
-    """One parameter. ``default`` None means optional with no value (not set)."""
+    """One parameter. ``default`` None means optional with no value (not set).
+
+    ``range``: (lowest, highest) allowed value, given to ROS as the descriptor's
+    integer_range / floating_point_range. ``restart``: why a change needs a restart; empty
+    for the parameters that can change while the node runs (`RUNTIME_PARAMS`).
+    """
 
     name: str
     type: str  # 'bool', 'integer', 'double', 'string', 'string[]', 'integer[]', 'double[]'
     default: object
     description: str
     constraints: str = ''
+    range: tuple = None
+    restart: str = _MODEL
 
 
 SPECS = (
     ParamSpec('cameras', 'string[]', ['camera'],
-              'Camera namespaces, in output order (views of the model, poses, token rows).'),
+              'Camera namespaces, in output order (views of the model, poses, token rows).',
+              restart=_SUBSCRIPTIONS),
     ParamSpec('image_topic', 'string', 'image_raw',
-              'sensor_msgs/Image topic, relative to each camera namespace.'),
+              'sensor_msgs/Image topic, relative to each camera namespace.',
+              restart=_SUBSCRIPTIONS),
     ParamSpec('camera_info_topic', 'string', 'camera_info',
-              'sensor_msgs/CameraInfo topic, relative to each camera namespace.'),
+              'sensor_msgs/CameraInfo topic, relative to each camera namespace.',
+              restart=_SUBSCRIPTIONS),
     ParamSpec('depth_topic', 'string', 'depth/image_raw',
               'Depth sensor_msgs/Image (16UC1 mm or 32FC1 m, registered to the colour image), '
-              'relative to each camera namespace.'),
+              'relative to each camera namespace.',
+              restart=_SUBSCRIPTIONS),
     ParamSpec('use_depth', 'bool', True,
               'Subscribe to depth; a camera that sends none gets the model\'s depth '
-              'placeholder.'),
+              'placeholder.',
+              restart=_SUBSCRIPTIONS),
     ParamSpec('use_camera_info', 'bool', True,
-              'Subscribe to camera info; a camera that sends none gets predicted intrinsics.'),
+              'Subscribe to camera info; a camera that sends none gets predicted intrinsics.',
+              restart=_SUBSCRIPTIONS),
     ParamSpec('pose_topic', 'string', '',
               'geometry_msgs/PoseStamped of the camera optical frame in world_frame, relative '
               'to each camera namespace, for moving cameras; empty = off. Overrides '
-              'extrinsics.<camera> while it is fresh (within slop).'),
+              'extrinsics.<camera> while it is fresh (within slop).',
+              restart=_SUBSCRIPTIONS),
     ParamSpec('world_frame', 'string', 'world',
               'Frame of extrinsics, poses and the fused cloud. When no camera pose is known '
-              'the outputs are in the first camera\'s optical frame and say so in frame_id.'),
+              'the outputs are in the first camera\'s optical frame and say so in frame_id.',
+              restart=_FRAMES),
     ParamSpec('slop', 'double', 0.03,
               'Approximate-time synchronisation: largest stamp span of one set (s); camera '
               'info, depth and poses are matched by nearest stamp within it.',
-              '>= 0'),
+              '0 to 10 (s)',
+              range=(0.0, 10.0), restart=''),
     ParamSpec('min_frame_period', 'double', 0.0,
               'Lower bound on the time between two frames of one camera (s), as '
               'message_filters\' inter-message lower bound. 0 = a set is emitted when the next '
               'frame proves it is the best match (one frame of latency); set a bit under the '
               'cameras\' frame period to emit sets as soon as they are complete.',
-              '>= 0'),
+              '0 to 10 (s)',
+              range=(0.0, 10.0), restart=''),
     ParamSpec('max_rate', 'double', 0.0,
-              'Most output sets per second (Hz); 0 = as fast as the model runs.', '>= 0'),
+              'Most output sets per second (Hz); 0 = as fast as the model runs.',
+              '0 to 1000 (Hz)',
+              range=(0.0, 1000.0), restart=''),
     ParamSpec('queue_depth', 'integer', 2,
               'Complete sets that may wait for the model while it is busy; when full, the '
               'oldest waiting set is dropped. 1 = only the newest waits (lowest latency); 2 '
               'rides out one slow set without a drop when the model keeps up on average.',
-              '>= 1'),
+              '1 to 100',
+              range=(1, 100), restart=''),
     ParamSpec('resolution', 'integer', 0,
               'Model input width in pixels (height follows the images\' aspect ratio, both '
-              'rounded to the patch size); 0 = the model\'s default.', '>= 0'),
+              'rounded to the patch size); 0 = the model\'s default.', '>= 0',
+              restart=_MODEL),
     ParamSpec('weights', 'string', '',
-              'Path to a .safetensors weights file; empty = the shipped weights.'),
-    ParamSpec('device', 'string', 'cpu', 'Torch device: cpu, or cuda[:N] when torch has it.'),
+              'Path to a .safetensors weights file; empty = the shipped weights.',
+              restart=_MODEL),
+    ParamSpec('device', 'string', 'cpu', 'Torch device: cpu, or cuda[:N] when torch has it.',
+              restart=_MODEL),
     ParamSpec('num_threads', 'integer', 0,
               'Threads of torch and of the BLAS under numpy, scipy and OpenCV; 0 = every core '
-              'but one (at least one), leaving a core to DDS and the executor.', '>= 0'),
+              'but one (at least one), leaving a core to DDS and the executor.', '>= 0',
+              restart=_MODEL),
     ParamSpec('cloud_stride', 'integer', 2,
               'magp/points takes every n-th pixel of each camera in x and y (1 = every pixel; '
               'the model predicts at its input resolution, so 2 loses little and sends a '
-              'quarter of the data).', '>= 1'),
-    ParamSpec('publish_tokens', 'bool', True, 'Publish magp/tokens (geometry tokens).'),
+              'quarter of the data).', '1 to 64',
+              range=(1, 64), restart=''),
+    ParamSpec('publish_tokens', 'bool', True, 'Publish magp/tokens (geometry tokens).',
+              restart=''),
     ParamSpec('output_reliability', 'string', 'reliable',
               'QoS reliability of the outputs: reliable or best_effort.',
-              'reliable | best_effort'),
+              'reliable | best_effort',
+              restart=_PUBLISHERS),
 )
 
 _SPEC_BY_NAME = {s.name: s for s in SPECS}
+# Parameters the node accepts through its set-parameters services while it runs; each takes
+# effect from the next synchronised set on.
+RUNTIME_PARAMS = tuple(s.name for s in SPECS if not s.restart)
+EXTRINSICS_RESTART = 'needs a restart (the camera poses are set at start)'
 EXTRINSICS_DESCRIPTION = (
     'Pose of this camera\'s optical frame (x right, y down, z forward) in world_frame: '
     '[x, y, z, qx, qy, qz, qw] in metres; not set = unknown (predicted).')
@@ -219,6 +258,10 @@ class Params:
                              f"{kw['device']!r}")
         if not kw['world_frame']:
             raise ValueError('parameter world_frame: must not be empty')
+        for spec in SPECS:
+            if spec.range is not None and not spec.range[0] <= kw[spec.name] <= spec.range[1]:
+                raise ValueError(f'parameter {spec.name}: must be in [{spec.range[0]}, '
+                                 f'{spec.range[1]}], got {kw[spec.name]}')
 
         checked = {}
         for cam, value in extr.items():
@@ -230,6 +273,21 @@ class Params:
             checked[cam] = _check_pose7(f'{EXTRINSICS_PREFIX}{cam}', value)
         kw['extrinsics'] = types.MappingProxyType(checked)
         return cls(ignored=tuple(ignored), **kw)
+
+    def updated(self, changes):
+        """A new `Params` with ``changes`` (name -> value) applied, validated as a whole.
+
+        Raises ValueError naming the parameter: for a bad value, or for one that cannot
+        change while the node runs (with why it needs a restart)."""
+        for name in changes:
+            spec = _SPEC_BY_NAME.get(name)
+            if spec is None and name.startswith(EXTRINSICS_PREFIX):
+                raise ValueError(f'{name}: {EXTRINSICS_RESTART}')
+            if spec is None:
+                raise ValueError(f'unknown magp_node parameter {name!r}')
+            if spec.restart:
+                raise ValueError(f'{name}: {spec.restart}')
+        return Params.from_dict({**self.to_dict(), **changes}, ignored=self.ignored)
 
     def __reduce__(self):
         # the read-only extrinsics mapping does not pickle (replay workers): rebuilt from the
@@ -340,11 +398,22 @@ def _rclpy_type(type_name):
     }[type_name]
 
 
-def _declare(node, name, type_name, default, description, constraints=''):
-    from rcl_interfaces.msg import ParameterDescriptor
+def _declare(node, name, type_name, default, description, constraints='', value_range=None,
+             restart=EXTRINSICS_RESTART):
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    # Read-only unless it can change while the node runs; a read-only one says why in its
+    # constraints (`ros2 param describe`), as rclpy's refusal names only the parameter.
+    if restart:
+        constraints = f'{constraints}; {restart}' if constraints else restart
     descriptor = ParameterDescriptor(
         name=name, description=description, additional_constraints=constraints,
-        read_only=True)
+        read_only=bool(restart))
+    if value_range is not None and type_name == 'integer':
+        descriptor.integer_range = [IntegerRange(
+            from_value=value_range[0], to_value=value_range[1], step=1)]
+    elif value_range is not None and type_name == 'double':
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float(value_range[0]), to_value=float(value_range[1]), step=0.0)]
     if type_name.startswith('double'):
         # Doubles accept integers in a params file (slop: 1, extrinsics: [0, 0, 1, ...]), as
         # load_params_file does; Params.from_dict checks the type.
@@ -356,16 +425,21 @@ def _declare(node, name, type_name, default, description, constraints=''):
 
 
 def declare_parameters(node):
-    """Declare every parameter on ``node`` (read-only, with descriptors); return `Params`.
+    """Declare every parameter on ``node`` (with descriptors: ranges, and read-only except
+    `RUNTIME_PARAMS`); return `Params`.
 
     Raises ValueError naming the parameter when a value is invalid.
     """
-    from rclpy.exceptions import InvalidParameterTypeException
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
     values = {}
     try:
         for spec in SPECS:
-            values[spec.name] = _declare(node, spec.name, spec.type, spec.default,
-                                         spec.description, spec.constraints)
+            try:
+                values[spec.name] = _declare(node, spec.name, spec.type, spec.default,
+                                             spec.description, spec.constraints, spec.range,
+                                             spec.restart)
+            except InvalidParameterValueException as exc:  # out of the descriptor's range
+                raise ValueError(f'parameter {spec.name}: {exc}') from None
         cameras = _coerce(_SPEC_BY_NAME['cameras'], values['cameras'])
         for cam in cameras:
             name = EXTRINSICS_PREFIX + cam

@@ -7,7 +7,8 @@ import subprocess
 import pytest
 import rclpy
 
-from magp_ros.params import SPECS, Params, declare_parameters, load_params_file
+from magp_ros.params import RUNTIME_PARAMS, SPECS, Params, declare_parameters, \
+    load_params_file
 
 ROOT = __import__('pathlib').Path(__file__).resolve().parent.parent
 
@@ -67,16 +68,31 @@ def test_defaults_file_holds_the_declared_defaults():
     assert declared([])[0] == Params.from_dict({})
 
 
-def test_descriptors_are_read_only_with_descriptions():
+def test_descriptors_say_what_can_change_while_running():
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
         node = rclpy.create_node('magp_node', context=ctx)
         declare_parameters(node)
+        assert set(RUNTIME_PARAMS) >= {'slop', 'cloud_stride', 'publish_tokens',
+                                       'min_frame_period', 'queue_depth'}
         for spec in SPECS:
             d = node.describe_parameter(spec.name)
-            assert d.read_only and d.description == spec.description
-        assert node.describe_parameter('extrinsics.camera').description
+            assert d.description == spec.description
+            # read-only ones say why (rclpy's refusal names only the parameter)
+            assert d.read_only == (spec.name not in RUNTIME_PARAMS), spec.name
+            assert ('needs a restart' in d.additional_constraints) == d.read_only, spec.name
+        ranges = {s.name: s.range for s in SPECS if s.range}
+        assert set(ranges) == {'slop', 'min_frame_period', 'max_rate', 'queue_depth',
+                               'cloud_stride'}
+        for name, (lo, hi) in ranges.items():
+            d = node.describe_parameter(name)
+            r = (d.integer_range or d.floating_point_range)[0]
+            assert (r.from_value, r.to_value) == (lo, hi), name
+        cameras = node.describe_parameter('cameras')
+        assert 'the subscriptions are built at start' in cameras.additional_constraints
+        extr = node.describe_parameter('extrinsics.camera')
+        assert extr.description and extr.read_only
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
@@ -107,6 +123,8 @@ def test_readme_documents_every_parameter_with_its_default():
     ({'output_reliability': 'fast'}, 'parameter output_reliability: must be one of'),
     ({'cloud_stride': 0}, 'parameter cloud_stride: must be >= 1'),
     ({'queue_depth': 0}, 'parameter queue_depth: must be >= 1'),
+    ({'slop': 11}, 'parameter slop: must be in [0.0, 10.0], got 11.0'),
+    ({'cloud_stride': 65}, 'parameter cloud_stride: must be in [1, 64], got 65'),
     ({'use_depth': 'yes'}, 'parameter use_depth: expected bool'),
     ({'extrinsics.wrist': [0.0] * 7}, "parameter extrinsics.wrist: 'wrist' is not in cameras"),
     ({'extrinsics.camera': [0, 0, 0, 0, 0, 0, 0]},
@@ -119,6 +137,29 @@ def test_bad_values_name_the_parameter(values, message):
     with pytest.raises(ValueError) as e:
         Params.from_dict(values)
     assert message in str(e.value)
+
+
+def test_runtime_update_is_validated_and_refuses_restart_only_parameters():
+    p = Params.from_dict({'cameras': ['head', 'wrist']})
+    q = p.updated({'slop': 1, 'cloud_stride': 4, 'publish_tokens': False})
+    assert (q.slop, q.cloud_stride, q.publish_tokens, q.cameras) == (
+        1.0, 4, False, ('head', 'wrist'))
+    assert p.cloud_stride == 2  # unchanged: Params is frozen
+    with pytest.raises(ValueError, match=r'parameter queue_depth: must be >= 1'):
+        p.updated({'queue_depth': 0})
+    with pytest.raises(ValueError, match=r'^cameras: needs a restart \(the subscriptions'):
+        p.updated({'cameras': ['head']})
+    with pytest.raises(ValueError, match=r'^resolution: needs a restart \(the model'):
+        p.updated({'resolution': 64})
+    with pytest.raises(ValueError, match=r'^extrinsics.head: needs a restart'):
+        p.updated({'extrinsics.head': [0, 0, 0, 0, 0, 0, 1]})
+
+
+def test_out_of_range_values_are_refused_at_start_by_rclpy_too():
+    with pytest.raises(ValueError, match=r'parameter slop: .*out of range'):
+        declared(['-p', 'slop:=20.0'])
+    with pytest.raises(ValueError, match=r'parameter cloud_stride: .*out of range'):
+        declared(['-p', 'cloud_stride:=100'])
 
 
 def test_extrinsics_for_an_unlisted_camera_are_refused_by_rclpy_too():

@@ -300,7 +300,7 @@ def call(client, srv_type, name, request, timeout=120.0):
         node.destroy_client(cli)
 
 
-def test_parameters_cannot_be_set_at_runtime(magp_node, client):
+def test_parameters_refuse_bad_values_at_runtime(magp_node, client):
     from rcl_interfaces.msg import ParameterType
     from rcl_interfaces.srv import (DescribeParameters, GetParameters, SetParameters,
                                     SetParametersAtomically)
@@ -310,13 +310,15 @@ def test_parameters_cannot_be_set_at_runtime(magp_node, client):
     def params(**values):
         return [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
 
-    # Out-of-range, wrong-type, valid and unknown values: all refused, each with its reason.
+    # Out-of-range, wrong-type, read-only and unknown values: all refused, each with its
+    # reason (the runtime-changeable ones and what they accept: test_node_runtime_params.py).
     req = SetParameters.Request(parameters=params(slop=-1.0, cloud_stride='many',
-                                                  max_rate=5.0, no_such_parameter=1))
+                                                  resolution=64, no_such_parameter=1))
     res = call(client, SetParameters, f'{base}/set_parameters', req)
     assert [r.successful for r in res.results] == [False] * 4, res.results
-    for r, name in zip(res.results[:3], ('slop', 'cloud_stride', 'max_rate')):
-        assert r.reason == f'Trying to set a read-only parameter: {name}.', r.reason
+    assert res.results[0].reason.startswith('Parameter slop out of range'), res.results[0]
+    assert res.results[1].reason.startswith('Wrong parameter type'), res.results[1].reason
+    assert res.results[2].reason == 'Trying to set a read-only parameter: resolution.'
     # (rclpy's reason leaves the list empty: 'Invalid access to undeclared parameter(s): []')
     assert 'undeclared parameter' in res.results[3].reason, res.results[3].reason
     res = call(client, SetParametersAtomically, f'{base}/set_parameters_atomically',
@@ -329,8 +331,8 @@ def test_parameters_cannot_be_set_at_runtime(magp_node, client):
         ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_INTEGER]
     assert (got.values[0].double_value, got.values[1].double_value, got.values[2].string_value,
             got.values[3].integer_value) == (0.04, 0.0, '', 2)
-    from magp_ros.params import SPECS
+    from magp_ros.params import RUNTIME_PARAMS, SPECS
     described = call(client, DescribeParameters, f'{base}/describe_parameters',
                      DescribeParameters.Request(names=[s.name for s in SPECS]))
-    assert all(d.read_only for d in described.descriptors)
+    assert {d.name for d in described.descriptors if not d.read_only} == set(RUNTIME_PARAMS)
     assert magp_node.alive(), magp_node.log()
