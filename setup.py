@@ -22,7 +22,9 @@ executables = {
 data_files = [
     ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
     ('share/' + package_name, ['package.xml']),
-    ('share/' + package_name + '/config', sorted(glob.glob('config/*.yaml') + glob.glob('config/*.xml'))),
+    ('share/' + package_name + '/config', sorted(glob.glob('config/*.yaml') + glob.glob('config/*.xml')
+                                                 + glob.glob('config/*.json'))),
+    ('share/' + package_name + '/launch', sorted(glob.glob('launch/*.launch.py'))),
 ]
 
 
