@@ -8,26 +8,35 @@
     turns synchronised images (plus any known intrinsics, poses and sparse depth) into metric
     depth, camera poses, point clouds and geometry tokens for policy nodes.
   </description>
+  <!-- Placeholder address (example.com is reserved for examples): the project has no
+       maintainers' address yet; replace it before releasing (bloom needs a real one). -->
   <maintainer email="magp-ros@example.com">magp_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every package the installed code imports (REP 149), by rosdep key. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <!-- launch/magp.launch.py -->
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-psutil</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
-  <!-- torch (CPU build, pinned), safetensors, rosbags and mcap are installed with pip from
-       requirements.txt; see README.md "Using it on a real Jazzy install". -->
+  <!-- No rosdep keys, so installed with pip (doc/workspace.md): torch (CPU build, 2.13.0),
+       safetensors, threadpoolctl, rosbags, mcap, zstandard; for the tests hypothesis and
+       pytest-timeout. -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-psutil</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

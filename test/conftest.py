@@ -2,11 +2,13 @@
 
 - In-process tests import ``magp_ros`` / ``msg_adapters`` from the source tree
   (setup.cfg: ``pythonpath = .``).
-- Executables are started as separate processes from the installed prefix
-  (the venv ``make`` installs into), resolved the way ``ros2 run`` does, with
-  the environment of a plain shell (no activated venv).  ``make test``
-  re-installs first; if the installed copy differs from the source tree the
-  fixtures fail and say so instead of testing stale code.
+- Executables are started as separate processes from the installed prefix,
+  resolved the way ``ros2 run`` does, with the environment of a plain shell
+  (no activated venv).  The prefix is the one AMENT_PREFIX_PATH gives for
+  magp_ros (a colcon install space under ``colcon test``), else this
+  interpreter's (the venv ``make`` installs into).  ``make test`` re-installs
+  first; if the installed copy differs from the source tree the fixtures fail
+  and say so instead of testing stale code.
 - Each pytest session gets its own ROS_DOMAIN_ID (held by a lock file), so
   concurrent sessions on one machine, and any robot on the network, never see
   each other.  Set MAGP_TEST_ROS_DOMAIN_ID to force one.
@@ -35,8 +37,23 @@ import pytest
 
 PACKAGE = 'magp_ros'
 SOURCE_ROOT = pathlib.Path(__file__).resolve().parent.parent
-PREFIX = pathlib.Path(sys.prefix)
 SOURCE_PACKAGES = ('magp_ros', 'msg_adapters')
+
+
+def _package_prefix():
+    """Where magp_ros is installed: found through AMENT_PREFIX_PATH as `ros2 run` finds it
+    (a colcon install space, or the venv when make exports it), else sys.prefix."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    except ImportError:
+        return pathlib.Path(sys.prefix)
+    try:
+        return pathlib.Path(get_package_prefix(PACKAGE))
+    except PackageNotFoundError:
+        return pathlib.Path(sys.prefix)
+
+
+PREFIX = _package_prefix()
 
 _domain_lock = None
 
@@ -127,14 +144,35 @@ def _record_hash(path):
     return base64.urlsafe_b64encode(digest).rstrip(b'=').decode()
 
 
+def site_dirs():
+    """The site-packages folders of PREFIX: pip's (this interpreter's scheme) and the
+    lib/pythonX.Y/site-packages a colcon install space uses."""
+    dirs = [sysconfig.get_paths(vars={'base': str(PREFIX), 'platbase': str(PREFIX)})['purelib']]
+    dirs += sorted(str(p) for p in PREFIX.glob('lib/python3*/site-packages'))
+    return [d for i, d in enumerate(dirs) if os.path.isdir(d) and d not in dirs[:i]]
+
+
+def installed_distribution():
+    """magp_ros's installed distribution under PREFIX, or None."""
+    return next((d for d in importlib.metadata.distributions(path=site_dirs())
+                 if d.metadata['Name'] == PACKAGE), None)
+
+
 def stale_installed_files():
     """Source files whose installed copy is missing or differs (empty: fresh)."""
-    site = sysconfig.get_paths()['purelib']
-    dists = [d for d in importlib.metadata.distributions(path=[site])
-             if d.metadata['Name'] == PACKAGE]
-    if not dists:
-        return [f'{PACKAGE} is not installed in {site}']
-    installed = {str(f): f.hash.value for f in (dists[0].files or []) if f.hash}
+    dist = installed_distribution()
+    if dist is None:
+        return [f'{PACKAGE} is not installed in {site_dirs() or PREFIX}']
+    # A wheel's RECORD has hashes; a colcon (setup.py install) egg-info lists files only.
+    installed = {}
+    for f in dist.files or []:
+        path = pathlib.Path(f.locate()).resolve()
+        try:
+            rel = path.relative_to(pathlib.Path(dist.locate_file('')).resolve()).as_posix()
+        except ValueError:
+            continue
+        installed[rel] = f.hash.value if f.hash else (
+            _record_hash(path) if path.is_file() else None)
     stale = []
     for pkg in SOURCE_PACKAGES:
         for src in sorted((SOURCE_ROOT / pkg).rglob('*')):

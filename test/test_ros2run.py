@@ -4,14 +4,13 @@ Executables are resolved exactly as ros2run resolves them and started as
 separate processes from a plain-shell environment (no activated venv).
 """
 
-import importlib.metadata
 import os
 import pathlib
 import subprocess
-import sysconfig
 import xml.etree.ElementTree as ET
 
-from conftest import PACKAGE, PREFIX, resolve_executable, shell_environment
+from conftest import PACKAGE, PREFIX, installed_distribution, resolve_executable, \
+    shell_environment
 import pytest
 
 EXECUTABLES = {
@@ -48,9 +47,7 @@ def test_config_files_are_installed_to_share(installed_prefix_is_fresh):
 
 
 def test_console_scripts_are_the_documented_ones():
-    site = sysconfig.get_paths()['purelib']
-    dist = next(d for d in importlib.metadata.distributions(path=[site])
-                if d.metadata['Name'] == PACKAGE)
+    dist = installed_distribution()
     scripts = {ep.name: ep.value for ep in dist.entry_points
                if ep.group == 'console_scripts'}
     assert scripts == EXECUTABLES
