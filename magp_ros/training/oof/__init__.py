@@ -12,21 +12,22 @@ cam_to_world (V,4,4) float64 (optical frame: x right, y down, z forward; world z
 in the seed; the scene, the rig and the sensor effects draw from separate streams, so
 effects=False gives the same ground truth and the clean images.
 
-Seeds: training draws from [0, 2**31), the in-family held-out sets use 2**32 + i and 2**33 + i;
-OOF uses OOF_SEED_BASE + i with OOF_SEED_BASE = 3 * 2**32 (split 'test': i < 2**31, split
-'val': 2**31 + i).
+Seeds: scene i is seed OOF_SEED_BASE + i, in the out-of-family range of
+`magp_ros.training.seeds` (disjoint from every training and in-family range). There is one
+split, 'test': values are tuned on the in-family validation split, never on these scenes.
 """
 
 import numpy as np
 
+from magp_ros.training.seeds import OUT_OF_FAMILY
 from . import effects as _effects
 from .indoor import clutter, corridor, kitchen
 from .outdoor import facade
 from .render import render
 from .rigs import RIGS, TWO_VIEW_RIGS, RigError, sample_rig
 
-OOF_SEED_BASE = 3 * 2 ** 32
-SPLITS = {'test': OOF_SEED_BASE, 'val': OOF_SEED_BASE + 2 ** 31}
+OOF_SEED_BASE = OUT_OF_FAMILY.start
+SPLITS = {'test': OOF_SEED_BASE}
 KINDS = ('corridor', 'clutter', 'kitchen', 'facade')
 _LAYOUT = {'corridor': corridor, 'clutter': clutter, 'kitchen': kitchen, 'facade': facade}
 HEIGHT, WIDTH = 192, 256
