@@ -24,7 +24,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 
 import msg_adapters
 from magp_ros.params import NODE_NAME, declare_parameters
@@ -34,6 +34,8 @@ from magp_ros.pipeline import InputAssembler, Pipeline, Problem, SetQueue, Skipp
 __all__ = ['MagpNode', 'main']
 
 INPUT_TYPES = {'image': Image, 'camera_info': CameraInfo, 'depth': Image, 'pose': PoseStamped}
+# compressed / compressedDepth transports (image_transport's topic + '/compressed' ...)
+COMPRESSED_TYPE = CompressedImage
 OUTPUT_TYPES = {'sensor_msgs/msg/PointCloud2': PointCloud2, 'sensor_msgs/msg/Image': Image,
                 'sensor_msgs/msg/CameraInfo': CameraInfo,
                 'geometry_msgs/msg/PoseArray': PoseArray}
@@ -108,7 +110,9 @@ class MagpNode(Node):
             for kind in p.input_kinds():
                 topic = p.topic(cam, kind)
                 self._input_topics.append(topic)
-                self.create_subscription(INPUT_TYPES[kind], topic,
+                msg_type = INPUT_TYPES[kind] if p.transport(cam, kind) == 'raw' else \
+                    COMPRESSED_TYPE
+                self.create_subscription(msg_type, topic,
                                          self._make_callback(cam, kind, topic),
                                          qos_profile_sensor_data)
 
@@ -141,7 +145,10 @@ class MagpNode(Node):
                 return
             if kind == 'image':
                 self._recv.append(((cam, stamp), now, self.get_clock().now().nanoseconds))
-                self._image_size[cam] = f'{msg.width}x{msg.height}'
+                if hasattr(msg, 'width'):  # a CompressedImage's size is known once decoded
+                    self._image_size[cam] = f'{msg.width}x{msg.height}'
+                else:
+                    self._image_size[cam] = 'compressed'
                 last = self._last_image.get(cam)
                 self._last_image[cam] = stamp
                 if last is not None and stamp - last > FORWARD_JUMP_NS:
@@ -356,6 +363,9 @@ def _help_text():
         default = '' if spec.default is None else f' (default: {spec.default!r})'
         lines.append(f'  {spec.name} [{spec.type}]{default}: {spec.description}')
     lines.append(f'  extrinsics.<camera> [double[]]: {EXTRINSICS_DESCRIPTION}')
+    from magp_ros.params import TRANSPORT_DESCRIPTIONS
+    lines.append(f'  image_transport.<camera> [string]: {TRANSPORT_DESCRIPTIONS["image"]}')
+    lines.append(f'  depth_transport.<camera> [string]: {TRANSPORT_DESCRIPTIONS["depth"]}')
     return '\n'.join(lines)
 
 

@@ -5,8 +5,9 @@ with rclpy ParameterDescriptors (`declare_parameters`); the bag replay reads the
 from a ROS 2 params file (`load_params_file`). Both give a frozen `Params`, so a YAML file
 means exactly the same thing live and offline.
 
-``extrinsics.<camera>`` are per camera, so their names depend on ``cameras``: they are
-declared after ``cameras`` has been read.
+``extrinsics.<camera>``, ``image_transport.<camera>`` and ``depth_transport.<camera>`` are
+per camera, so their names depend on ``cameras``: they are declared after ``cameras`` has been
+read.
 """
 
 from dataclasses import dataclass, field
@@ -17,6 +18,8 @@ import numpy as np
 
 __all__ = [
     'EXTRINSICS_PREFIX',
+    'PER_CAMERA_PREFIXES',
+    'TRANSPORTS',
     'NODE_NAME',
     'Params',
     'ParamSpec',
@@ -29,6 +32,13 @@ __all__ = [
 NODE_NAME = 'magp_node'
 EXTRINSICS_PREFIX = 'extrinsics.'
 RELIABILITIES = ('reliable', 'best_effort')
+# image_transport transports per input kind, and the suffix each adds to the topic.
+TRANSPORTS = {'image': ('raw', 'compressed'), 'depth': ('raw', 'compressedDepth')}
+TRANSPORT_SUFFIX = {'raw': '', 'compressed': '/compressed', 'compressedDepth': '/compressedDepth'}
+TRANSPORT_PARAMS = {'image': 'image_transport', 'depth': 'depth_transport'}
+IMAGE_TRANSPORT_PREFIX = 'image_transport.'
+DEPTH_TRANSPORT_PREFIX = 'depth_transport.'
+TRANSPORT_PREFIXES = {'image': IMAGE_TRANSPORT_PREFIX, 'depth': DEPTH_TRANSPORT_PREFIX}
 # Per-camera input kinds and the parameter naming each one's topic.
 TOPIC_PARAMS = {
     'image': 'image_topic',
@@ -61,6 +71,16 @@ SPECS = (
     ParamSpec('depth_topic', 'string', 'depth/image_raw',
               'Depth sensor_msgs/Image (16UC1 mm or 32FC1 m, registered to the colour image), '
               'relative to each camera namespace.'),
+    ParamSpec('image_transport', 'string', 'raw',
+              'How images arrive: raw (sensor_msgs/Image on image_topic) or compressed '
+              '(sensor_msgs/CompressedImage, jpeg or png, on image_topic + /compressed). '
+              'image_transport.<camera> overrides it for one camera.',
+              'raw | compressed'),
+    ParamSpec('depth_transport', 'string', 'raw',
+              'How depth arrives: raw (sensor_msgs/Image on depth_topic) or compressedDepth '
+              '(compressed_depth_image_transport\'s png format on depth_topic + '
+              '/compressedDepth). depth_transport.<camera> overrides it for one camera.',
+              'raw | compressedDepth'),
     ParamSpec('use_depth', 'bool', True,
               'Subscribe to depth; a camera that sends none gets the model\'s depth '
               'placeholder.'),
@@ -113,6 +133,12 @@ _SPEC_BY_NAME = {s.name: s for s in SPECS}
 EXTRINSICS_DESCRIPTION = (
     'Pose of this camera\'s optical frame (x right, y down, z forward) in world_frame: '
     '[x, y, z, qx, qy, qz, qw] in metres; not set = unknown (predicted).')
+TRANSPORT_DESCRIPTIONS = {
+    'image': 'This camera\'s image transport (raw | compressed); empty = image_transport.',
+    'depth': 'This camera\'s depth transport (raw | compressedDepth); empty = '
+             'depth_transport.',
+}
+PER_CAMERA_PREFIXES = (EXTRINSICS_PREFIX, IMAGE_TRANSPORT_PREFIX, DEPTH_TRANSPORT_PREFIX)
 
 
 def pose7_to_matrix(values):
@@ -148,6 +174,8 @@ class Params:
     image_topic: str = 'image_raw'
     camera_info_topic: str = 'camera_info'
     depth_topic: str = 'depth/image_raw'
+    image_transport: str = 'raw'
+    depth_transport: str = 'raw'
     use_depth: bool = True
     use_camera_info: bool = True
     pose_topic: str = ''
@@ -166,6 +194,10 @@ class Params:
     # camera -> (x, y, z, qx, qy, qz, qw); read only.
     extrinsics: types.MappingProxyType = field(
         default_factory=lambda: types.MappingProxyType({}))
+    # kind ('image' | 'depth') -> {camera: transport} for cameras overriding the node-wide
+    # transport; read only.
+    transports: types.MappingProxyType = field(
+        default_factory=lambda: types.MappingProxyType({}))
     # Names in the source that are not magp_node parameters (reported, not fatal).
     ignored: tuple = ()
 
@@ -180,10 +212,15 @@ class Params:
         extr = {}
         for name in [n for n in values if n.startswith(EXTRINSICS_PREFIX)]:
             extr[name[len(EXTRINSICS_PREFIX):]] = values.pop(name)
+        per_cam_transport = {kind: {} for kind in TRANSPORT_PREFIXES}
+        for kind, prefix in TRANSPORT_PREFIXES.items():
+            for name in [n for n in values if n.startswith(prefix)]:
+                per_cam_transport[kind][name[len(prefix):]] = values.pop(name)
         unknown = sorted(set(values) - set(_SPEC_BY_NAME))
         if unknown:
             raise ValueError(f'unknown magp_node parameter(s) {unknown}; known: '
-                             f'{sorted(_SPEC_BY_NAME)} and {EXTRINSICS_PREFIX}<camera>')
+                             f'{sorted(_SPEC_BY_NAME)} and '
+                             f'{", ".join(p + "<camera>" for p in PER_CAMERA_PREFIXES)}')
         kw = {}
         for spec in SPECS:
             value = values.get(spec.name, spec.default)
@@ -229,6 +266,27 @@ class Params:
                 continue
             checked[cam] = _check_pose7(f'{EXTRINSICS_PREFIX}{cam}', value)
         kw['extrinsics'] = types.MappingProxyType(checked)
+        for kind, param in TRANSPORT_PARAMS.items():
+            if kw[param] not in TRANSPORTS[kind]:
+                raise ValueError(f'parameter {param}: must be one of {TRANSPORTS[kind]}, got '
+                                 f'{kw[param]!r}')
+        overrides = {}
+        for kind, prefix in TRANSPORT_PREFIXES.items():
+            overrides[kind] = {}
+            for cam, value in per_cam_transport[kind].items():
+                name = f'{prefix}{cam}'
+                if cam not in cameras:
+                    raise ValueError(f'parameter {name}: {cam!r} is not in cameras '
+                                     f'{list(cameras)}')
+                if value is None or value == '':
+                    continue                 # not set: the node-wide transport
+                if value not in TRANSPORTS[kind]:
+                    raise ValueError(f'parameter {name}: must be one of {TRANSPORTS[kind]} or '
+                                     f'empty, got {value!r}')
+                if value != kw[TRANSPORT_PARAMS[kind]]:
+                    overrides[kind][cam] = value
+            overrides[kind] = types.MappingProxyType(overrides[kind])
+        kw['transports'] = types.MappingProxyType(overrides)
         return cls(ignored=tuple(ignored), **kw)
 
     def __reduce__(self):
@@ -246,9 +304,18 @@ class Params:
     def min_frame_period_ns(self):
         return int(round(self.min_frame_period * 1e9))
 
+    def transport(self, camera, kind):
+        """'raw', 'compressed' or 'compressedDepth': how ``camera``'s ``kind`` input
+        arrives (always 'raw' for camera_info and pose)."""
+        if kind not in TRANSPORT_PARAMS:
+            return 'raw'
+        return self.transports.get(kind, {}).get(camera, getattr(self, TRANSPORT_PARAMS[kind]))
+
     def topic(self, camera, kind):
-        """Relative input topic of ``camera`` for kind image|camera_info|depth|pose."""
-        return join_topic(camera, getattr(self, TOPIC_PARAMS[kind]))
+        """Relative input topic of ``camera`` for kind image|camera_info|depth|pose: with a
+        compressed transport, the transport's topic (``image_raw/compressed``)."""
+        return join_topic(camera, getattr(self, TOPIC_PARAMS[kind])) + \
+            TRANSPORT_SUFFIX[self.transport(camera, kind)]
 
     def input_kinds(self):
         """The input kinds the node subscribes to for every camera."""
@@ -277,7 +344,18 @@ class Params:
                 out[spec.name] = value
         for cam, pose in self.extrinsics.items():
             out[EXTRINSICS_PREFIX + cam] = list(pose)
+        for kind, prefix in TRANSPORT_PREFIXES.items():
+            for cam, value in self.transports.get(kind, {}).items():
+                out[prefix + cam] = value
         return out
+
+    def with_transports(self, transports):
+        """A copy with ``transports`` ({(camera, kind): transport}) as per-camera
+        settings."""
+        values = self.to_dict()
+        for (cam, kind), value in transports.items():
+            values[TRANSPORT_PREFIXES[kind] + cam] = value
+        return Params.from_dict(values, ignored=self.ignored)
 
 
 def _coerce(spec, value):
@@ -371,12 +449,17 @@ def declare_parameters(node):
             name = EXTRINSICS_PREFIX + cam
             values[name] = _declare(node, name, 'double[]', None, EXTRINSICS_DESCRIPTION,
                                     '7 numbers: x y z qx qy qz qw')
+            for kind, prefix in TRANSPORT_PREFIXES.items():
+                values[prefix + cam] = _declare(
+                    node, prefix + cam, 'string', '', TRANSPORT_DESCRIPTIONS[kind],
+                    ' | '.join(TRANSPORTS[kind]) + ' | empty')
     except InvalidParameterTypeException as exc:
         raise ValueError(f'parameter {exc.parameter.name}: {exc}') from None
-    # Overrides of extrinsics for cameras not listed would be silently unused: refuse them.
+    # Overrides of per-camera settings for cameras not listed would be silently unused:
+    # refuse them.
     overrides = getattr(node, '_parameter_overrides', {}) or {}
     for name in overrides:
-        if name.startswith(EXTRINSICS_PREFIX) and name not in values:
+        if name.startswith(PER_CAMERA_PREFIXES) and name not in values:
             values[name] = None
     return Params.from_dict({k: (_plain(v) if v is not None else None)
                              for k, v in values.items()})
@@ -428,7 +511,7 @@ def params_from_yaml_dict(doc, node_name=NODE_NAME, namespace='', source='params
         raise ValueError(f'{source}: no section for {node_name!r} (expected one of {keys})')
     ours, ignored = {}, []
     for name, value in flat.items():
-        if name in _SPEC_BY_NAME or name.startswith(EXTRINSICS_PREFIX):
+        if name in _SPEC_BY_NAME or name.startswith(PER_CAMERA_PREFIXES):
             ours[name] = value
         elif name in _ROS_PARAMS or name.startswith('qos_overrides.'):
             continue

@@ -94,9 +94,9 @@ class CameraInput:
 
     name: str
     stamp_ns: int                  # the image's stamp
-    image: object                  # sensor_msgs/Image
+    image: object                  # sensor_msgs/Image or CompressedImage (image_transport)
     camera_info: object = None     # sensor_msgs/CameraInfo
-    depth: object = None           # sensor_msgs/Image 16UC1 / 32FC1
+    depth: object = None           # sensor_msgs/Image 16UC1 / 32FC1, or compressedDepth
     cam_to_world: np.ndarray = None  # 4x4, from pose_topic or extrinsics.<camera>
     pose_source: str = None        # 'topic' | 'extrinsics' | None
 
@@ -150,6 +150,7 @@ def output_topics(params):
     topics = {'magp/points': 'sensor_msgs/msg/PointCloud2'}
     for cam in params.cameras:
         topics[join_topic(cam, 'magp/depth')] = 'sensor_msgs/msg/Image'
+        topics[join_topic(cam, 'magp/confidence')] = 'sensor_msgs/msg/Image'
         topics[join_topic(cam, 'magp/camera_info')] = 'sensor_msgs/msg/CameraInfo'
     topics['magp/poses'] = 'geometry_msgs/msg/PoseArray'
     if params.publish_tokens:
@@ -405,6 +406,20 @@ class _View:
     problems: list = field(default_factory=list)
 
 
+def confidence_to_accuracy(confidence, valid=None):
+    """The ``<camera>/magp/confidence`` image: the model's confidence c (>= 1, the
+    ``confidence`` field of magp/points) as the predicted accuracy 1 - 1/c of each depth pixel,
+    float32 in [0, 1], the expected exp(-10 |log depth error|) (0.9 is about 1 % off, 0.5 about
+    7 %); 0 where the depth is invalid (``valid`` False) or c is not finite."""
+    c = np.asarray(confidence, dtype=np.float32)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        acc = np.float32(1.0) - np.float32(1.0) / c
+    good = np.isfinite(acc)
+    if valid is not None:
+        good &= valid
+    return np.where(good, np.clip(acc, 0.0, 1.0), np.float32(0.0)).astype(np.float32)
+
+
 def _rigid(R):
     T = np.eye(4)
     T[:3, :3] = R
@@ -433,7 +448,8 @@ class Pipeline:
         self._PoseArray = cl['geometry_msgs/msg/PoseArray']
         self._Pose = cl['geometry_msgs/msg/Pose']
         self._Header = cl['std_msgs/msg/Header']
-        self._topics = {cam: (join_topic(cam, 'magp/depth'), join_topic(cam, 'magp/camera_info'))
+        self._topics = {cam: (join_topic(cam, 'magp/depth'), join_topic(cam, 'magp/camera_info'),
+                              join_topic(cam, 'magp/confidence'))
                         for cam in params.cameras}
         self._maps = {}  # camera -> (key, map1, map2) for undistortion
 
@@ -445,7 +461,10 @@ class Pipeline:
 
     def _decode(self, cam, problems):
         try:
-            rgb = msg_adapters.image_to_rgb(cam.image)
+            if msg_adapters.is_compressed(cam.image):
+                rgb = msg_adapters.compressed_to_rgb(cam.image)
+            else:
+                rgb = msg_adapters.image_to_rgb(cam.image)
         except (MessageFormatError, ValueError) as exc:
             self._problem(cam.name, 'image', 'image', f'{exc}; set skipped', problems)
             return None
@@ -524,7 +543,10 @@ class Pipeline:
     def _depth(self, v, problems):
         import cv2
         try:
-            d = msg_adapters.depth_to_metres(v.cam.depth)
+            if msg_adapters.is_compressed(v.cam.depth):
+                d = msg_adapters.compressed_depth_to_metres(v.cam.depth)
+            else:
+                d = msg_adapters.depth_to_metres(v.cam.depth)
         except (MessageFormatError, ValueError) as exc:
             self._problem(v.cam.name, 'depth', 'depth', f'{exc}; depth treated as missing',
                           problems)
@@ -594,18 +616,22 @@ class Pipeline:
         if not posed and views[0].rect_R is not None:
             fix = _rigid(views[0].rect_R.T)  # rectified camera 0 -> its optical frame
 
-        depth_out, K_out, T_out = [], [], []
+        depth_out, conf_out, K_out, T_out = [], [], [], []
         for i, v in enumerate(views):
             d = out['depth'][i]
+            c = out['confidence'][i]
             K = out['K'][i]
             T = out['cam_to_world'][i]
             if fix is not None:
                 T = fix @ T
             if v.size != (W, H):
                 d = cv2.resize(d, v.size, interpolation=cv2.INTER_NEAREST)
+                c = cv2.resize(np.ascontiguousarray(c, dtype=np.float32), v.size,
+                               interpolation=cv2.INTER_NEAREST)
                 K = scale_intrinsics(K, v.size[0] / W, v.size[1] / H)
             ok = np.isfinite(d) & (d > 0)
             depth_out.append(d if ok.all() else np.where(ok, d, np.nan).astype(np.float32))
+            conf_out.append(confidence_to_accuracy(c, ok))
             K_out.append(K)
             if v.rect_R is not None:
                 T = T @ _rigid(v.rect_R)  # back to the optical frame the extrinsics describe
@@ -642,9 +668,11 @@ class Pipeline:
         outputs.append(('magp/points', cloud))
         for i, v in enumerate(views):
             h = msg_adapters.make_header(v.cam.stamp_ns, v.frame_id, self._Header)
-            depth_topic, info_topic = self._topics[v.cam.name]
+            depth_topic, info_topic, conf_topic = self._topics[v.cam.name]
             outputs.append((depth_topic, msg_adapters.numpy_to_image(
                 depth_out[i], '32FC1', header=h, cls=self._Image)))
+            outputs.append((conf_topic, msg_adapters.numpy_to_image(
+                conf_out[i], '32FC1', header=h, cls=self._Image)))
             P = None
             if v.rect_P is not None and v.K is not None and out['given']['K'][i]:
                 P = v.rect_P  # keep the stereo baseline term of the rectified camera

@@ -236,11 +236,14 @@ def _ros1_value(v, typestore):
 # =============================================================================================
 
 IMAGE = 'sensor_msgs/msg/Image'
+COMPRESSED = 'sensor_msgs/msg/CompressedImage'
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 # Message types each input kind may have (what the pipeline can read); a topic of another type
 # under an input's name is not used: its messages would reach the adapters as the wrong thing.
+# Images and depth are Image on the raw transport's topic, CompressedImage on the compressed
+# (compressedDepth) one: `input_msgtype` says which.
 INPUT_MSGTYPES = {
-    'image': (IMAGE,), 'depth': (IMAGE,), 'camera_info': (CAMERA_INFO,),
+    'image': (IMAGE, COMPRESSED), 'depth': (IMAGE, COMPRESSED), 'camera_info': (CAMERA_INFO,),
     'pose': ('geometry_msgs/msg/PoseStamped', 'geometry_msgs/msg/PoseWithCovarianceStamped',
              'geometry_msgs/msg/TransformStamped'),
 }
@@ -250,8 +253,16 @@ def _rel(topic):
     return topic.lstrip('/')
 
 
+def input_msgtype(params, camera, kind):
+    """The message type of ``camera``'s ``kind`` input on its transport."""
+    if kind in ('image', 'depth'):
+        return IMAGE if params.transport(camera, kind) == 'raw' else COMPRESSED
+    return INPUT_MSGTYPES[kind]
+
+
 def discover_cameras(topics, params):
-    """Namespaces with an Image `image_topic` and a CameraInfo `camera_info_topic`, sorted.
+    """Namespaces with an image (an Image `image_topic`, or a CompressedImage on
+    `image_topic`/compressed) and a CameraInfo `camera_info_topic`, sorted.
 
     ``topics``: bag topic -> msgtype. A namespace whose image topic is another camera's depth
     topic is not a camera of its own.
@@ -260,16 +271,46 @@ def discover_cameras(topics, params):
     image, info = params.image_topic.strip('/'), params.camera_info_topic.strip('/')
     found = []
     for t, mt in rel.items():
-        if mt != IMAGE or not (t == image or t.endswith('/' + image)):
+        if mt == COMPRESSED and t.endswith('/compressed'):
+            t = t[:-len('/compressed')]
+        elif mt != IMAGE:
+            continue
+        if not (t == image or t.endswith('/' + image)):
             continue
         ns = t[:-len(image)].rstrip('/')
         if not ns:
             continue
-        if rel.get(f'{ns}/{info}') == CAMERA_INFO:
+        if rel.get(f'{ns}/{info}') == CAMERA_INFO and ns not in found:
             found.append(ns)
     depth = params.depth_topic.strip('/')
     depth_topics = {f'{ns}/{depth}' for ns in found}
     return sorted(ns for ns in found if f'{ns}/{image}' not in depth_topics)
+
+
+def choose_transports(params, topics):
+    """``params`` with each camera's image and depth transport set to what the bag holds:
+    the configured transport's topic when it is there with the right type, else the other
+    transport's (a bag of compressed images read with the default raw). Returns (params,
+    notes), one note per camera input switched."""
+    from magp_ros.params import TRANSPORTS
+    rel = {_rel(t): mt for t, mt in topics.items()}
+    switch, notes = {}, []
+    for cam in params.cameras:
+        for kind in ('image', 'depth'):
+            if kind == 'depth' and not params.use_depth:
+                continue
+            if rel.get(_rel(params.topic(cam, kind))) == input_msgtype(params, cam, kind):
+                continue
+            for other in TRANSPORTS[kind]:
+                if other == params.transport(cam, kind):
+                    continue
+                trial = params.with_transports({(cam, kind): other})
+                if rel.get(_rel(trial.topic(cam, kind))) == input_msgtype(trial, cam, kind):
+                    switch[cam, kind] = other
+                    notes.append(f'{cam} {kind}: {params.topic(cam, kind)} is not in the bag, '
+                                 f'{trial.topic(cam, kind)} is: reading it ({other})')
+                    break
+    return (params.with_transports(switch) if switch else params), notes
 
 
 def _input_topics(params, topics, warn=None):
@@ -282,10 +323,12 @@ def _input_topics(params, topics, warn=None):
             bag_topic = by_rel.get(_rel(params.topic(cam, kind)))
             if bag_topic is None:
                 continue
-            if topics[bag_topic] not in INPUT_MSGTYPES[kind]:
+            expected = input_msgtype(params, cam, kind)
+            expected = (expected,) if isinstance(expected, str) else expected
+            if topics[bag_topic] not in expected:
                 if warn is not None:
                     warn(f'magp_replay: {bag_topic} is {topics[bag_topic]}, expected '
-                         f'{" or ".join(INPUT_MSGTYPES[kind])} for {cam} {kind}; not used')
+                         f'{" or ".join(expected)} for {cam} {kind}; not used')
                 continue
             out[bag_topic] = (cam, kind)
     return out

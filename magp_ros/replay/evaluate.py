@@ -14,7 +14,12 @@ from magp_ros.replay.bag_input import IMAGE, NS, _rel
 
 class Evaluator:
     """Matches each processed set with the bag's ground truth and accumulates the metrics of
-    `magp_ros.training.eval` (per set, pooling the pixels of all views; then the mean over sets)."""
+    `magp_ros.training.eval` (per set, pooling the pixels of all views; then the mean over sets).
+
+    Scores what the bag has: depth for the cameras with ``<camera>/gt/depth``, poses (each
+    camera relative to the first) where ``gt/poses`` covers every camera, points where a
+    camera has both. ``scored`` says which were scored, ``skipped`` why the others were not.
+    """
 
     GT_WAIT_NS = 2 * NS
 
@@ -39,6 +44,24 @@ class Evaluator:
         unknown = [c for c in self.cameras if c not in self.gt_order]
         if unknown and self.poses_topic is not None:
             self.missing.append(f'gt/poses entries for {unknown}')
+        self.depth_cameras = [c for c in self.cameras if c in self.depth_topics.values()]
+        self.use_poses = self.poses_topic is not None and not unknown
+        self.skipped = {}
+        if not self.depth_cameras:
+            self.skipped['depth'] = 'no <camera>/gt/depth in the bag'
+        elif len(self.depth_cameras) < len(self.cameras):
+            self.skipped['depth of ' + ', '.join(
+                c for c in self.cameras if c not in self.depth_cameras)] = 'no gt/depth'
+        if not self.use_poses:
+            self.skipped['poses'] = ('no gt/poses in the bag' if self.poses_topic is None
+                                     else f'gt/poses has no entries for {unknown}')
+        elif len(self.cameras) < 2:
+            self.skipped['poses'] = 'one camera: no pose relative to another to score'
+        if not (self.depth_cameras and self.use_poses):
+            self.skipped['points'] = 'needs both <camera>/gt/depth and gt/poses'
+        self.scored = {'depth': list(self.depth_cameras),
+                       'poses': self.use_poses and len(self.cameras) > 1,
+                       'points': bool(self.depth_cameras and self.use_poses)}
         self.gt_depth = {cam: deque(maxlen=64) for cam in self.cameras}  # (stamp, msg)
         self.gt_poses = deque(maxlen=64)
         self.pending = deque()
@@ -48,7 +71,8 @@ class Evaluator:
 
     @property
     def usable(self):
-        return not self.missing
+        """Anything at all to score."""
+        return bool(self.scored['depth'] or self.scored['poses'])
 
     @property
     def topics(self):
@@ -98,8 +122,9 @@ class Evaluator:
         slop = max(self.params.slop_ns, 1_000_000)
         while self.pending:
             stamp, views, Ts, frame = self.pending[0]
-            gts = [self._nearest(self.gt_depth[name], s, slop) for name, s, *_ in views]
-            pose = self._nearest(self.gt_poses, stamp, slop)
+            gts = [self._nearest(self.gt_depth[name], s, slop)
+                   if name in self.depth_cameras else False for name, s, *_ in views]
+            pose = self._nearest(self.gt_poses, stamp, slop) if self.use_poses else False
             if any(g is None for g in gts) or pose is None:
                 if final or self.latest_ns - stamp > self.GT_WAIT_NS:
                     self.pending.popleft()
@@ -113,20 +138,34 @@ class Evaluator:
         self._resolve(final=True)
 
     def _score(self, views, Ts, frame, gts, pose_msg):
+        """gts: per view its gt depth message, False where the camera has none; pose_msg:
+        the gt PoseArray, False when poses are not scored."""
         import msg_adapters
         from magp_ros.engine.geometry import backproject
-        from magp_ros.engine.metrics import depth_metrics, point_metrics
+        from magp_ros.engine.metrics import depth_metrics, point_metrics, relative_pose_errors
         gt_T = {}
-        for name, p in zip(self.gt_order, pose_msg.poses):
-            gt_T[name] = msg_adapters.pose_to_matrix(p)
-        if any(v[0] not in gt_T for v in views):
-            self.unmatched += 1  # gt/poses shorter than gt_cameras says
-            return
-        preds, gtd, P, Pg, C = [], [], [], [], []
+        if pose_msg is not False:
+            for name, p in zip(self.gt_order, pose_msg.poses):
+                gt_T[name] = msg_adapters.pose_to_matrix(p)
+            if any(v[0] not in gt_T for v in views):
+                self.unmatched += 1  # gt/poses shorter than gt_cameras says
+                return
+        preds, gtd, P, Pg, C, pm = [], [], [], [], [], []
         per_cam = {}
-        same_frame = frame.lstrip('/') == pose_msg.header.frame_id.lstrip('/')
-        T0_inv = np.linalg.inv(gt_T[views[0][0]])
+        rec = {'stamp_ns': views[0][1]}
+        if gt_T and len(views) > 1:
+            Tp = [np.asarray(T, np.float64) for T in Ts]
+            Tg = [gt_T[v[0]] for v in views]
+            errs = [relative_pose_errors(Tp, Tg, 0, j) for j in range(1, len(views))]
+            rec['poses'] = {'rot_deg': float(np.mean([e[0] for e in errs])),
+                            'trans_m': float(np.mean([e[1] for e in errs])),
+                            'n': len(errs)}
+        same_frame = pose_msg is not False and \
+            frame.lstrip('/') == pose_msg.header.frame_id.lstrip('/')
+        T0_inv = np.linalg.inv(gt_T[views[0][0]]) if gt_T else None
         for (name, _, d, K, K_gt), T, g in zip(views, Ts, gts):
+            if g is False:
+                continue
             dg = msg_adapters.depth_to_metres(g)
             if dg.shape != d.shape:
                 import cv2
@@ -135,7 +174,7 @@ class Evaluator:
             preds.append(d)
             gtd.append(dg)
             per_cam[name] = depth_metrics(d, dg)
-            if K is None or K_gt is None:
+            if K is None or K_gt is None or not gt_T:
                 continue
             Tg = gt_T[name]
             if not same_frame:
@@ -144,11 +183,13 @@ class Evaluator:
             P[-1][~(np.isfinite(d) & (d > 0))] = np.nan
             Pg.append(backproject(dg, K_gt, Tg, np.float64))
             C.append(np.broadcast_to(Tg[:3, 3], dg.shape + (3,)))
-        rec = {'stamp_ns': views[0][1], 'depth': depth_metrics(np.stack(preds), np.stack(gtd)),
-               'per_camera': per_cam}
+            pm.append(np.isfinite(dg) & (dg > 0))
+        rec['per_camera'] = per_cam
+        if preds:
+            rec['depth'] = depth_metrics(np.stack(preds), np.stack(gtd))
         if P:
-            mask = np.isfinite(np.stack(gtd)[:len(P)]) & (np.stack(gtd)[:len(P)] > 0)
-            rec['points'] = point_metrics(np.stack(P), np.stack(Pg), np.stack(C), mask=mask)
+            rec['points'] = point_metrics(np.stack(P), np.stack(Pg), np.stack(C),
+                                          mask=np.stack(pm))
         self.records.append(rec)
 
     def summary(self):
@@ -170,14 +211,27 @@ class Evaluator:
         return {
             'sets_evaluated': len(self.records),
             'sets_without_ground_truth': self.unmatched,
+            'scored': dict(self.scored),
+            'skipped': dict(self.skipped),
             'depth': mean(self.records, 'depth'),
             'points': mean(self.records, 'points'),
-            'per_camera': {c: mean(self.records, None, c) for c in self.cameras},
+            'poses': _mean_poses(self.records),
+            'per_camera': {c: mean(self.records, None, c) for c in self.depth_cameras},
         }
 
 
+def _mean_poses(records):
+    recs = [r['poses'] for r in records if r.get('poses')]
+    if not recs:
+        return None
+    return {'rot_deg': float(np.mean([r['rot_deg'] for r in recs])),
+            'trans_m': float(np.mean([r['trans_m'] for r in recs])),
+            'pairs': int(sum(r['n'] for r in recs))}
+
+
 def metrics_markdown(summary):
-    rows = [('depth', summary['depth']), ('points', summary['points'])]
+    skipped = summary.get('skipped', {})
+    rows = [(k, summary[k]) for k in ('depth', 'points') if k not in skipped]
     rows += [(f'depth, {c}', m) for c, m in summary['per_camera'].items()]
     lines = ['| metric | Abs (m) | AbsRel | δ<1.03 | δ<1.25 |', '|---|---|---|---|---|']
     for name, m in rows:
@@ -186,4 +240,11 @@ def metrics_markdown(summary):
                          f'{m["d1.25"]:.3f} |')
         else:
             lines.append(f'| {name} | - | - | - | - |')
+    p = summary.get('poses')
+    if p:
+        lines.append('')
+        lines.append(f'poses (each camera relative to the first, {p["pairs"]} pairs): rotation '
+                     f'{p["rot_deg"]:.3f} deg, translation {p["trans_m"]:.4f} m')
+    for what, why in skipped.items():
+        lines.append(f'skipped: {what} ({why})')
     return '\n'.join(lines)

@@ -8,7 +8,7 @@ import time
 from collections import Counter, defaultdict
 
 
-from magp_ros.replay.bag_input import IMAGE, NS, BagInput, InputError, _input_topics, _jazzy, _rel, discover_cameras
+from magp_ros.replay.bag_input import IMAGE, NS, BagInput, InputError, _input_topics, _jazzy, _rel, choose_transports, discover_cameras, input_msgtype
 from magp_ros.replay.bag_output import BagOutput, OutputExists, _atomic_write
 from magp_ros.replay.console import EXIT_DAMAGED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, say as _say, warn as _warn
 from magp_ros.replay.evaluate import Evaluator, metrics_markdown
@@ -54,11 +54,11 @@ def _load_params(args, bag_path):
 
 
 def _with_cameras(params, cameras):
-    from magp_ros.params import EXTRINSICS_PREFIX, Params
+    from magp_ros.params import PER_CAMERA_PREFIXES, Params
     values = params.to_dict()
     values['cameras'] = list(cameras)
-    for name in [k for k in values if k.startswith(EXTRINSICS_PREFIX)]:
-        if name[len(EXTRINSICS_PREFIX):] not in cameras:
+    for name in [k for k in values if k.startswith(PER_CAMERA_PREFIXES)]:
+        if name.split('.', 1)[1] not in cameras:
             del values[name]
     return Params.from_dict(values, ignored=params.ignored)
 
@@ -91,7 +91,8 @@ def replay(args):
 
         found = discover_cameras(bag.topics, params)
         _say(f'cameras discovered in the bag: {", ".join(found) if found else "none"} '
-             f'(namespaces with {params.image_topic} and {params.camera_info_topic})')
+             f'(namespaces with {params.image_topic} or {params.image_topic}/compressed, and '
+             f'{params.camera_info_topic})')
         if args.cameras:
             cameras, why = list(args.cameras), '--cameras'
         elif tuple(params.cameras) != Params().cameras:
@@ -107,19 +108,25 @@ def replay(args):
             for d in bag.damage:
                 _warn(f'  damaged: {d}')
             return unusable, stats
-        types = {_rel(t): mt for t, mt in bag.topics.items()}
-        absent = [c for c in cameras if types.get(_rel(params.topic(c, 'image'))) != IMAGE]
-        if absent:
-            _warn(f'magp_replay: camera(s) {absent} have no {params.image_topic} topic of type '
-                  f'{IMAGE} in the bag; cameras found: {found}')
-            for d in bag.damage:
-                _warn(f'  damaged: {d}')
-            return unusable, stats
         try:
             params = _with_cameras(params, cameras)
+            params, notes = choose_transports(params, bag.topics)
         except ValueError as exc:
             _warn(f'magp_replay: {exc}')
             return EXIT_USAGE, stats
+        for note in notes:
+            _say(f'transport: {note}')
+        types = {_rel(t): mt for t, mt in bag.topics.items()}
+        absent = [c for c in cameras if types.get(_rel(params.topic(c, 'image'))) !=
+                  input_msgtype(params, c, 'image')]
+        if absent:
+            _warn(f'magp_replay: camera(s) {absent} have no {params.image_topic} topic of type '
+                  f'{IMAGE} (nor {params.image_topic}/compressed of type '
+                  'sensor_msgs/msg/CompressedImage) in the bag; cameras found: '
+                  f'{found}')
+            for d in bag.damage:
+                _warn(f'  damaged: {d}')
+            return unusable, stats
         inputs = _input_topics(params, bag.topics, warn=_warn)
         _say(f'cameras used ({why}): {", ".join(cameras)}')
         for cam in cameras:
@@ -135,6 +142,10 @@ def replay(args):
                 _warn(f'magp_replay: --eval: the bag has no ground truth for this '
                       f'({", ".join(evaluator.missing)}); metrics skipped')
                 evaluator = None
+            else:
+                scored = [k for k, v in evaluator.scored.items() if v]
+                _say(f'eval: scoring {", ".join(scored)}' + ''.join(
+                    f'; skipping {k} ({why})' for k, why in evaluator.skipped.items()))
 
         start_ns = bag.start_ns + int(round((args.start or 0.0) * NS))
         stop_ns = None if args.duration is None else start_ns + int(round(args.duration * NS))
