@@ -69,12 +69,21 @@ def _imdecode(payload, what, fmt):
     cv2 = _cv2()
     if payload.size == 0:
         raise MessageFormatError(f'{what} is empty, expected a {fmt} image')
+    # OpenCV's own warnings about a bad payload (one line on stderr per message, unthrottled)
+    # are silenced while decoding: the MessageFormatError says it, and callers rate-limit.
+    logging = getattr(getattr(cv2, 'utils', None), 'logging', None)
+    level = logging.getLogLevel() if logging is not None else None
+    if level is not None and level > logging.LOG_LEVEL_ERROR:
+        logging.setLogLevel(logging.LOG_LEVEL_ERROR)
     try:
         img = cv2.imdecode(payload, cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:
         raise MessageFormatError(
             f'{what} ({payload.size} bytes) is not a decodable {fmt} image: '
             f'{str(exc).strip().splitlines()[-1]}') from None
+    finally:
+        if level is not None and level > logging.LOG_LEVEL_ERROR:
+            logging.setLogLevel(level)
     if img is None or img.size == 0:
         head = bytes(payload[:8]).hex()
         raise MessageFormatError(
