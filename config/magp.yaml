@@ -8,6 +8,8 @@
     image_topic: image_raw        # relative to each camera namespace
     camera_info_topic: camera_info
     depth_topic: depth/image_raw  # 16UC1 mm or 32FC1 m, registered to the colour image
+    image_transport: raw          # raw | compressed (image_topic + /compressed)
+    depth_transport: raw          # raw | compressedDepth (depth_topic + /compressedDepth)
     use_depth: true
     use_camera_info: true
     pose_topic: ""                # e.g. pose (geometry_msgs/PoseStamped); "" = off
@@ -27,3 +29,6 @@
     # predicted by the model.
     # extrinsics:
     #   camera: [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    # A camera whose transport differs from image_transport / depth_transport:
+    # image_transport.camera: compressed
+    # depth_transport.camera: compressedDepth

@@ -86,7 +86,8 @@ def test_readme_documents_every_parameter_with_its_default():
     text = (ROOT / 'README.md').read_text()
     section = text[text.index('## Parameters'):text.index('## Geometry tokens')]
     rows = dict(re.findall(r'^\| `([a-z_.<>]+)` \| [^|]+ \| ([^|]+) \|', section, re.M))
-    assert set(rows) == {s.name for s in SPECS} | {'extrinsics.<camera>'}
+    assert set(rows) == {s.name for s in SPECS} | {
+        'extrinsics.<camera>', 'image_transport.<camera>', 'depth_transport.<camera>'}
     for spec in SPECS:
         shown = rows[spec.name].strip().strip('`')
         want = spec.default
@@ -134,3 +135,52 @@ def test_node_with_a_bad_parameter_exits_with_one_clear_line(magp_executable, ro
     assert done.returncode == 1, out
     assert 'parameter output_reliability: must be one of' in out
     assert 'Traceback' not in out
+
+
+# -- transports (image_transport, depth_transport, per camera) --------------------------------
+
+TRANSPORT_YAML = """
+/**:
+  ros__parameters:
+    cameras: [head, wrist, left]
+    image_transport: compressed
+    image_transport.wrist: raw
+    depth_transport:
+      left: compressedDepth
+"""
+
+
+def test_transports_mean_the_same_to_rclpy_and_to_the_loader(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text(TRANSPORT_YAML)
+    from_file = load_params_file(path)
+    from_ros, _ = declared(['--params-file', str(path)])
+    assert from_file == from_ros
+    p = from_file
+    assert [p.transport(c, 'image') for c in p.cameras] == ['compressed', 'raw', 'compressed']
+    assert [p.transport(c, 'depth') for c in p.cameras] == ['raw', 'raw', 'compressedDepth']
+    assert p.topic('head', 'image') == 'head/image_raw/compressed'
+    assert p.topic('wrist', 'image') == 'wrist/image_raw'
+    assert p.topic('left', 'depth') == 'left/depth/image_raw/compressedDepth'
+    assert p.topic('left', 'camera_info') == 'left/camera_info'
+    assert Params.from_dict(p.to_dict()) == p
+
+
+@pytest.mark.parametrize('values, message', [
+    ({'image_transport': 'theora'}, "parameter image_transport: must be one of ('raw', "
+                                    "'compressed')"),
+    ({'depth_transport': 'compressed'}, 'parameter depth_transport: must be one of'),
+    ({'image_transport.camera': 'compressedDepth'},
+     'parameter image_transport.camera: must be one of'),
+    ({'depth_transport.wrist': 'raw'}, "parameter depth_transport.wrist: 'wrist' is not in "
+                                       'cameras'),
+])
+def test_bad_transports_name_the_parameter(values, message):
+    with pytest.raises(ValueError) as e:
+        Params.from_dict(values)
+    assert message in str(e.value)
+
+
+def test_transport_for_an_unlisted_camera_is_refused_by_rclpy_too():
+    with pytest.raises(ValueError, match="image_transport.wrst: 'wrst' is not in cameras"):
+        declared(['-p', 'cameras:=[head, wrist]', '-p', 'image_transport.wrst:=compressed'])
