@@ -2,7 +2,8 @@
 where nothing was measured."""
 import numpy as np
 
-from magp_ros.engine.rig.fill import SPARSE_FRACTION, depth_prior
+from magp_ros.engine.rig.fill import depth_prior
+from magp_ros.engine.tuning import TUNING
 
 
 def _plane_depth(h=60, w=80, fx=70.0):
@@ -36,8 +37,8 @@ def test_sparse_fill_beats_nearest_neighbour_on_a_plane():
 def test_dense_input_with_holes_takes_the_nearest_measurement():
     gt = _plane_depth()
     d = gt.copy()
-    d[20:30, 30:40] = np.nan                       # > SPARSE_FRACTION measured: NN fill
-    assert np.isfinite(d).mean() > SPARSE_FRACTION
+    d[20:30, 30:40] = np.nan                       # > TUNING.fill_sparse_fraction measured: NN fill
+    assert np.isfinite(d).mean() > TUNING.fill_sparse_fraction
     prior, dist = depth_prior(d)
     assert np.array_equal(prior[np.isfinite(d)], gt[np.isfinite(d)])
     assert prior[25, 30] == gt[25, 29] and dist[25, 30] == 1

@@ -10,6 +10,7 @@ from magp_ros.training import eval as ev
 from magp_ros.engine.rig import triangulate as tri
 from magp_ros.engine import reconstructor
 from magp_ros.engine.reconstructor import Reconstructor, monocular_away_from_samples, rig_depth
+from magp_ros.engine.tuning import TUNING
 
 
 def _scene(i):
@@ -47,7 +48,7 @@ def test_epipolar_matches_land_on_the_surface(i):
     s = _scene(i)
     K, T, gt = s["K"], s["cam_to_world"], s["depth"]
     f0, f1 = tri.features(s["rgb"][0]), tri.features(s["rgb"][1])
-    i0, i1 = tri.epipolar_matches(f0, f1, tri.fundamental(K[0], K[1], T[0], T[1]), tri.BAND_PX)
+    i0, i1 = tri.epipolar_matches(f0, f1, tri.fundamental(K[0], K[1], T[0], T[1]), TUNING.tri_band_px)
     assert len(i0) >= 50, (s["rig"], len(i0))
     assert len(set(i0.tolist())) == len(i0) and len(set(i1.tolist())) == len(i1)   # one-to-one
     z0, _, _ = tri.triangulate(f0[0][i0], f1[0][i1], K[0], K[1], T[0], T[1])
@@ -71,7 +72,7 @@ def _matches_by_definition(f0, f1, F, band):
     for i in range(len(p0)):
         order = np.argsort(dist[i])
         j = order[0]
-        if not np.isfinite(dist[i, j]) or not dist[i, j] < tri.RATIO * dist[i, order[1]]:
+        if not np.isfinite(dist[i, j]) or not dist[i, j] < TUNING.tri_ratio * dist[i, order[1]]:
             continue
         if np.argmin(dist[:, j]) == i:
             out.add((i, int(j)))
@@ -105,8 +106,8 @@ def test_photo_consistency_tells_right_depth_from_wrong(i):
     d, _ = cKDTree(np.c_[u, v]).query(uv)
     uv, z = uv[d < 2][:400], z[d < 2][:400]
     g0, g1 = (tri.grey_image(im)[0].astype(np.float32) for im in s["rgb"][:2])
-    right = tri.photo_consistent(g0, g1, uv, z, K[0], K[1], T[0], T[1]) >= tri.MIN_ZNCC
-    wrong = tri.photo_consistent(g0, g1, uv, z * 1.25, K[0], K[1], T[0], T[1]) >= tri.MIN_ZNCC
+    right = tri.photo_consistent(g0, g1, uv, z, K[0], K[1], T[0], T[1]) >= TUNING.tri_min_zncc
+    wrong = tri.photo_consistent(g0, g1, uv, z * 1.25, K[0], K[1], T[0], T[1]) >= TUNING.tri_min_zncc
     assert right.mean() > 0.5, right.mean()
     assert wrong.mean() < 0.5 * right.mean(), (wrong.mean(), right.mean())
 

@@ -23,6 +23,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from magp_ros.engine.tuning import TUNING
+
 MU = 10.0  # metres; the method's fixed normaliser for translations and depths
 
 SCALE_MU, SCALE_DEPTH, SCALE_BASELINE = 0, 1, 2
@@ -235,7 +237,7 @@ class PlaneSweep(nn.Module):
         return t.div_(k * k)
 
     @staticmethod
-    def consistent(logd, K, T_rel, sweep_mask, pix, st, H, W, tol=0.1):
+    def consistent(logd, K, T_rel, sweep_mask, pix, st, H, W, tol=TUNING.sweep_lr_tol):
         """(B,V,1,h,w) bool: the pixel's sweep depth, carried into another swept view, agrees
         within tol with that view's own sweep depth there (a left-right check: wide-baseline
         and repeated-texture mismatches rarely agree both ways)."""
@@ -314,10 +316,11 @@ class PlaneSweep(nn.Module):
         logd = (prob * self.planes.log().view(1, 1, D, 1, 1)).sum(2, keepdim=True)
         best, idx = cost.max(2, keepdim=True)
         # the runner-up outside the winner's neighbourhood: a repeated texture gives two peaks
-        far = (torch.arange(D, device=images.device).view(1, 1, D, 1, 1) - idx).abs() > 2
+        far = (torch.arange(D, device=images.device).view(1, 1, D, 1, 1) - idx).abs() > TUNING.sweep_peak_planes
         second = torch.where(far, cost, torch.full_like(cost, -1.0)).max(2, keepdim=True).values
         on = sweep_mask.view(b, v, 1, 1, 1)
-        reliable = (best > 0.6) & (best - second > 0.1) & (var > 1e-4) & on
+        reliable = ((best > TUNING.sweep_min_zncc) & (best - second > TUNING.sweep_min_margin)
+                    & (var > TUNING.sweep_min_var) & on)
         reliable &= self.consistent(logd, K, T_rel, sweep_mask, pix, st, H, W)
         conf = prob.max(2, keepdim=True).values
         onf = on.float()
@@ -487,7 +490,7 @@ class MAGP(nn.Module):
         self.register_buffer("rgb_std", torch.tensor([0.25, 0.25, 0.25]).view(1, 1, 3, 1, 1), persistent=False)
 
     @staticmethod
-    def triangulated_shift(logd, sweep_logd, reliable, has_depth, min_fraction=0.005):
+    def triangulated_shift(logd, sweep_logd, reliable, has_depth, min_fraction=TUNING.shift_min_fraction):
         """Log-scale shift (B,V,1,1) that puts views without given depth on the scale the plane
         sweep triangulated: the median of (sweep - network) log depth over reliable matches of
         all such views of a sample. The network gives the shape, the given poses the scale; the
@@ -502,7 +505,7 @@ class MAGP(nn.Module):
         out = logd.new_zeros(b, v, 1, 1)
         for i in range(b):
             m = rel[i]
-            if m.float().mean() >= min_fraction and m.sum() >= 16:
+            if m.float().mean() >= min_fraction and m.sum() >= TUNING.shift_min_pixels:
                 out[i] = diff[i][m].median()
         return out * (~has_depth).float()[..., None, None]
 

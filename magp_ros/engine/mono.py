@@ -23,6 +23,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from magp_ros.engine.tuning import TUNING
 from magp_ros.weights import DEFAULT_MONO_WEIGHTS  # noqa: E402
 
 
@@ -135,9 +136,9 @@ def relative_depth(net, images):
     h0, w0 = images[0].shape[:2]
     w, h = model_size(net.cfg, w0 / h0)
     # point samples, as the training renders are (one ray per pixel at the net's size): area
-    # averaging gave it smoother images than it was trained on (validation, the prior alone,
-    # aligned delta<1.25 0.686 -> 0.730; image+camera 0.741 -> 0.769)
-    x = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_NEAREST_EXACT) for im in images])
+    # averaging gives it smoother images than it was trained on
+    interpolation = getattr(cv2, "INTER_" + TUNING.mono_resize.upper())
+    x = np.stack([cv2.resize(im, (w, h), interpolation=interpolation) for im in images])
     x = torch.from_numpy(x).permute(0, 3, 1, 2).float().div_(255.0)            # (V,3,h,w) channels-last
     log_d = net(x.contiguous(memory_format=torch.channels_last))             # (V, h, w)
     log_d = log_d - log_d.flatten(1).median(1).values[:, None, None]

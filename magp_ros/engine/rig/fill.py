@@ -3,12 +3,12 @@
 The DPT head predicts a log-depth correction to this prior, so the prior sets the floor the
 network has to beat. Two fills, chosen by how much of the view is measured:
 
-- sparse input (random points, LiDAR lines; valid < `SPARSE_FRACTION`): piecewise-linear
+- sparse input (random points, LiDAR lines; valid < `TUNING.fill_sparse_fraction`): piecewise-linear
   interpolation of *inverse* depth over a Delaunay triangulation of the samples. Inverse depth
   is linear in image coordinates on a plane, so this is exact on the floors, walls and box faces
   robots see; outside the samples' hull, nearest neighbour.
 - dense input with holes (structured light, ToF): nearest-neighbour fill (OpenCV distance
-  transform labels), except on a hole's rim (within `RIM_PX` pixels of a measurement along a
+  transform labels), except on a hole's rim (within `TUNING.fill_rim_px` pixels of a measurement along a
   row or column), which takes the farthest of the nearby measurements. Such sensors lose depth
   on the far side of depth edges (the emitter's shadow), beyond their range and on grazing
   surfaces: the missing surface is behind its surroundings, not in front. Linear interpolation
@@ -23,8 +23,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-SPARSE_FRACTION = 0.1
-RIM_PX = 3
+from magp_ros.engine.tuning import TUNING
+
+# (the tuned value is TUNING.fill_sparse_fraction; this alias stays while reconstructor.py reads it)
+SPARSE_FRACTION = TUNING.fill_sparse_fraction
 
 
 def nn_fill(depth, valid):
@@ -126,10 +128,11 @@ def _hole_runs(valid):
     return idx, before, after
 
 
-def rim_fill(depth, valid, filled_nn, rim_px=RIM_PX):
+def rim_fill(depth, valid, filled_nn, rim_px=TUNING.fill_rim_px):
     """Hole pixels within rim_px of a measurement along a row or column take the farthest of
     the nearest measurements left, right, above and below that are about as close as the
-    nearest one (at most 2 * nearest + 2 pixels away); the rest keep `filled_nn`.
+    nearest one (at most 2 * nearest + 2 pixels away: TUNING.fill_rim_near_*); the rest keep
+    `filled_nn`.
 
     The four distances come from the runs of holes along the rows and the columns, so only
     hole pixels are visited (test_fill checks it against the full-image scans it replaced)."""
@@ -151,7 +154,7 @@ def rim_fill(depth, valid, filled_nn, rim_px=RIM_PX):
     if sel.size == 0:
         return out
     idx, dists, dmin = idx[sel], dists[:, sel], dmin[sel]
-    near = dists <= 2 * dmin[None] + 2             # never true for _NONE
+    near = dists <= TUNING.fill_rim_near_factor * dmin[None] + TUNING.fill_rim_near_slack   # never for _NONE
     step = np.array([-1, 1, -w, w])[:, None]
     src = idx[None] + step * np.where(near, dists, 0)
     far = np.where(near, np.asarray(depth).reshape(-1)[src], -np.inf).max(0)
@@ -172,7 +175,7 @@ def depth_prior(depth):
         return d.copy(), np.zeros(d.shape, np.float32)
     # the fills read depth only where it is valid: no need to zero the holes first
     filled, dist = nn_fill(d, valid)
-    if n < SPARSE_FRACTION * valid.size:
+    if n < TUNING.fill_sparse_fraction * valid.size:
         filled = linear_inverse_fill(d, valid, filled)
     else:
         filled = rim_fill(d, valid, filled)

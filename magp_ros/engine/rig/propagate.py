@@ -13,38 +13,31 @@ taken: their correlation decides nothing. A cell grown in one view is a match in
 too, so `densify` carries it there as well.
 
 All depths come from the given poses, so they scale exactly with the given translations.
-On 40 validation scenes (2 views, 320x240, camera given, no depth) image+camera
-delta<1.25 went 0.692 -> 0.716; a 640x480 two-camera call takes 70-110 ms more (one thread).
+Its settings are TUNING.grow_* (what growth gains and costs: doc/tuning.md).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from magp_ros.engine.rig import triangulate as tri
-
-CELLS = 64           # lattice cells across the grey image's long side (`triangulate.grey_image`):
-                     # finer added nothing the network's input resolution keeps, at more cost
-RADIUS = 3           # (2r+1)^2 patches
-MIN_ZNCC = 0.85      # a grown cell's patch must correlate at least this well
-MIN_STD = 1.0        # grey levels: flatter patches are textureless
-PEAK_MARGIN = 0.05   # ...and this much better than half a cell nearer or farther on its epipolar line
-REFINE = (0.98, 1.02)   # the best plane's depth is tried this much nearer and farther too
-MAX_ITERS = 30       # growth steps (one cell each); more added nothing on validation scenes
+from magp_ros.engine.tuning import TUNING
 
 
 def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
     """Seeds uv (M,2) with depth z (M,) in view i (pixels of the grey images, float32 (H,W);
     K_* for those pixels) -> (uv (N,2), z (N,)) of the cells grown from them (seeds not
     included)."""
+    t = TUNING
+    rad, refine = t.grow_radius, t.grow_refine
     h, w = grey_i.shape
-    step = max(3, round(max(h, w) / CELLS))
-    rows, cols = (h - 2 * RADIUS - 1) // step + 1, (w - 2 * RADIUS - 1) // step + 1
+    step = max(3, round(max(h, w) / t.grow_cells))
+    rows, cols = (h - 2 * rad - 1) // step + 1, (w - 2 * rad - 1) // step + 1
     if rows < 1 or cols < 1 or len(z) == 0:
         return np.zeros((0, 2)), np.zeros(0)
-    cu = RADIUS + step * np.arange(cols, dtype=np.float64)
-    cv = RADIUS + step * np.arange(rows, dtype=np.float64)
+    cu = rad + step * np.arange(cols, dtype=np.float64)
+    cv = rad + step * np.arange(rows, dtype=np.float64)
     # the patches of view i, once: texture and zero-mean values
-    g = np.arange(-RADIUS, RADIUS + 1, dtype=np.float32)
+    g = np.arange(-rad, rad + 1, dtype=np.float32)
     du, dv = (o.ravel() for o in np.meshgrid(g, g))
     U, V = np.meshgrid(cu, cv)
     px = (U.reshape(-1, 1) + du[None]).astype(np.int64)
@@ -52,10 +45,10 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
     patches = grey_i[py, px].reshape(rows, cols, -1)
     A = patches - patches.mean(2, keepdims=True)
     NA = np.sqrt((A * A).sum(2))
-    textured = patches.std(2) >= MIN_STD
+    textured = patches.std(2) >= t.grow_min_std
     Z = np.full((rows, cols), np.nan)
-    ci = np.clip(np.round((uv[:, 1] - RADIUS) / step).astype(int), 0, rows - 1)
-    cj = np.clip(np.round((uv[:, 0] - RADIUS) / step).astype(int), 0, cols - 1)
+    ci = np.clip(np.round((uv[:, 1] - rad) / step).astype(int), 0, rows - 1)
+    cj = np.clip(np.round((uv[:, 0] - rad) / step).astype(int), 0, cols - 1)
     np.fmin.at(Z, (ci, cj), z)                 # the nearest seed where several share a cell
     seeded = np.isfinite(Z)
     # a cell is tried again only when it has gained an assigned neighbour since its last try
@@ -63,7 +56,7 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
     T_ij = np.linalg.inv(T_j) @ T_i
     Ki_inv = np.linalg.inv(K_i)
     offs = np.array([[-step, 0], [step, 0], [0, -step], [0, step]], float)      # (du, dv) to each neighbour
-    for _ in range(MAX_ITERS):
+    for _ in range(t.grow_max_iters):
         have = np.isfinite(Z)
         nb = np.full((4, rows, cols), np.nan)
         nb[0, :, 1:], nb[1, :, :-1], nb[2, 1:], nb[3, :-1] = Z[:, :-1], Z[:, 1:], Z[:-1], Z[1:]
@@ -88,7 +81,7 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
         ok = np.isfinite(zc) & (zc > 0)
         zc = np.where(ok, zc, 1.0)
         zn = tri.plane_zncc(grey_i, grey_j, uvc[fm], zc, nrm[fm], K_i, K_j, T_ij, A[r[fm], c[fm]],
-                            NA[r[fm], c[fm]], RADIUS)
+                            NA[r[fm], c[fm]], rad)
         zn[~ok] = -1.0
         k = zn.argmax(1)
         rb = zn[np.arange(len(fm)), k]
@@ -96,9 +89,9 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
         first = np.r_[0, np.flatnonzero(np.diff(fm)) + 1]
         pick = np.lexsort((-rb, fm))[first]
         best, zb, nb_ = rb[pick], zc[pick, k[pick]], nrm[fm[pick], k[pick]]
-        zr = zb[:, None] * np.array(REFINE)
-        zn = tri.plane_zncc(grey_i, grey_j, uvc, zr, np.repeat(nb_[:, None], len(REFINE), 1), K_i, K_j, T_ij,
-                            A[r, c], NA[r, c], RADIUS)
+        zr = zb[:, None] * np.array(refine)
+        zn = tri.plane_zncc(grey_i, grey_j, uvc, zr, np.repeat(nb_[:, None], len(refine), 1), K_i, K_j, T_ij,
+                            A[r, c], NA[r, c], rad)
         better = zn.max(1) > best
         zb = np.where(better, zr[np.arange(m), zn.argmax(1)], zb)
         best = np.maximum(best, zn.max(1))
@@ -106,8 +99,8 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
         # nearer and farther must correlate clearly worse
         off = _depth_one_step(rays * zb[:, None], K_j, T_ij, step / 2)
         alt = tri.plane_zncc(grey_i, grey_j, uvc, np.c_[zb * off[:, 0], zb * off[:, 1]],
-                             np.stack([nb_, nb_], 1), K_i, K_j, T_ij, A[r, c], NA[r, c], RADIUS)
-        take = (best >= MIN_ZNCC) & (best - alt.max(1) >= PEAK_MARGIN)
+                             np.stack([nb_, nb_], 1), K_i, K_j, T_ij, A[r, c], NA[r, c], rad)
+        take = (best >= t.grow_min_zncc) & (best - alt.max(1) >= t.grow_peak_margin)
         Z[r[take], c[take]] = zb[take]
         tried_with[r, c] = n_nb[r, c]
     grown = np.isfinite(Z) & ~seeded

@@ -29,23 +29,23 @@ import numpy as np
 
 from magp_ros.engine.rig import triangulate
 from magp_ros.engine.rig.fill import nn_fill
+from magp_ros.engine.tuning import TUNING
 
-MIN_INLIERS_DEPTH = 12   # 3D inliers; failures have <= 5
-MIN_INLIERS_IMAGE = 10   # epipolar inliers; even weakly supported estimates beat the network's
-PP_SIGMA = 0.03          # prior std of an unknown principal point's offset from the centre (of W, H)
-FY_FX_SIGMA = 0.02       # prior std of log(fy / fx) of unknown intrinsics
-PNP_THRESHOLD = 0.004    # PnP inlier reprojection error, of the image width (2.6 px at 640)
-PNP_REFINE_WIDEN = 2.0   # the second refinement takes the matches within this many thresholds
-RATIO = 0.85
+
+def _focal_grid(W, grid):
+    """Focal lengths on a log grid (low, high of the width W, count)."""
+    lo, hi, n = grid
+    return np.exp(np.linspace(np.log(lo * W), np.log(hi * W), n))
 
 
 def features(rgb):
-    """uint8 RGB or grey -> (keypoints (N,2), RootSIFT (N,128)) at full resolution, with 5
-    octave layers (more matches across wide baselines than 3)."""
-    return triangulate.features(rgb, nfeatures=4000, layers=5, max_side=None, denoise=False)
+    """uint8 RGB or grey -> (keypoints (N,2), RootSIFT (N,128)) at full resolution, with more
+    octave layers than the rig's matching (more matches across wide baselines)."""
+    return triangulate.features(rgb, nfeatures=TUNING.pose_n_features, layers=TUNING.pose_sift_layers,
+                                max_side=None, denoise=False)
 
 
-def match(d0, d1, ratio=RATIO):
+def match(d0, d1, ratio=TUNING.pose_ratio):
     """Ratio test + mutual nearest neighbour -> (M,2) index pairs."""
     if len(d0) < 2 or len(d1) < 2:
         return np.zeros((0, 2), int)
@@ -97,6 +97,7 @@ def _msac3d(X0, X1, thr, samples):
 
 def pose_from_depth(p0, p1, D0, D1, shapes, K0=None, K1=None, iters=200, maxpts=300):
     """Matched pixels p0, p1 (M,2) + metric depth maps of both views -> dict or None."""
+    tn = TUNING
     rng = np.random.default_rng(0)
     (H0, W0), (H1, W1) = shapes
     c0, c1 = ((W0 - 1) / 2, (H0 - 1) / 2), ((W1 - 1) / 2, (H1 - 1) / 2)
@@ -107,7 +108,7 @@ def pose_from_depth(p0, p1, D0, D1, shapes, K0=None, K1=None, iters=200, maxpts=
     if N < 6:
         return None
     # focal candidates: the given K, or a log grid
-    grid = lambda W: np.exp(np.linspace(np.log(0.42 * W), np.log(1.4 * W), 21))  # noqa: E731
+    grid = lambda W: _focal_grid(W, tn.pose_focal_grid)  # noqa: E731
     Ks0 = [K0] if K0 is not None else [_K(f, c0) for f in grid(W0)]
     Ks1 = [K1] if K1 is not None else [_K(f, c1) for f in grid(W1)]
     sub = rng.choice(N, maxpts, replace=False) if N > maxpts else np.arange(N)
@@ -117,11 +118,11 @@ def pose_from_depth(p0, p1, D0, D1, shapes, K0=None, K1=None, iters=200, maxpts=
     samples = np.stack([rng.choice(n, 3, replace=False) for _ in range(iters)])
     if len(Ks0) * len(Ks1) > 1:
         # 1) loose MSAC at a few focal guesses -> a mostly correct match set
-        guesses = lambda K, c, W: [K] if K is not None else [_K(g * W, c) for g in (0.6, 0.85, 1.15)]  # noqa: E731
+        guesses = lambda K, c, W: [K] if K is not None else [_K(g * W, c) for g in tn.pose_focal_guesses]  # noqa: E731
         best = (-1.0, None)
         for g0 in guesses(K0, c0, W0):
             for g1 in guesses(K1, c1, W1):
-                sc, _, _, inl = _msac3d(_backproject(A, e0, g0), _backproject(B, e1, g1), 0.07 * zz, samples)
+                sc, _, _, inl = _msac3d(_backproject(A, e0, g0), _backproject(B, e1, g1), tn.pose_msac_loose * zz, samples)
                 if sc > best[0]:
                     best = (sc, inl)
         inl = best[1]
@@ -135,21 +136,22 @@ def pose_from_depth(p0, p1, D0, D1, shapes, K0=None, K1=None, iters=200, maxpts=
         for _ in range(3):
             R, t = _kabsch(P, Q, w)
             r = np.linalg.norm(np.einsum('hij,hnj->hni', R, P) + t[:, None] - Q, axis=2) / zz[inl]
-            s = np.maximum(np.median(r, 1, keepdims=True) * 1.5, 1e-4)
+            s = np.maximum(np.median(r, 1, keepdims=True) * tn.pose_irls_scale, tn.pose_irls_floor)
             w = 1 / (1 + (r / s) ** 2)
-        cost = np.mean(np.minimum(r, 0.03) ** 2, 1)
+        cost = np.mean(np.minimum(r, tn.pose_focal_cost_clip) ** 2, 1)
         # flat directions (sideways translation leaves the focal unobservable): of the
-        # near-optimal cells take the one closest to a typical 0.8 W focal
-        near = np.nonzero(cost <= cost.min() * 1.05 + 1e-12)[0]
-        prior = (np.log([Ks0[i][0, 0] / (0.8 * W0) for i in i0[near]]) ** 2
-                 + np.log([Ks1[i][0, 0] / (0.8 * W1) for i in i1[near]]) ** 2)
+        # near-optimal cells take the one closest to a typical focal
+        near = np.nonzero(cost <= cost.min() * tn.pose_focal_near + 1e-12)[0]
+        f_typ = tn.pose_typical_focal
+        prior = (np.log([Ks0[i][0, 0] / (f_typ * W0) for i in i0[near]]) ** 2
+                 + np.log([Ks1[i][0, 0] / (f_typ * W1) for i in i1[near]]) ** 2)
         k = near[int(np.argmin(prior))]
         K0, K1 = Ks0[i0[k]], Ks1[i1[k]]
     else:
         K0, K1 = Ks0[0], Ks1[0]
     # 3) tight MSAC on all matches at those intrinsics, then refits on the inliers
     X0, X1 = _backproject(a, d0, K0), _backproject(b, d1, K1)
-    thr = 0.025 * np.sqrt(d0 * d1)      # relative: the estimate scales exactly with the depths
+    thr = tn.pose_msac_tight * np.sqrt(d0 * d1)      # relative: the estimate scales exactly with the depths
     samples = np.stack([rng.choice(N, 3, replace=False) for _ in range(iters)])
     _, R, t, inl = _msac3d(X0, X1, thr, samples)
     for _ in range(3):
@@ -159,13 +161,13 @@ def pose_from_depth(p0, p1, D0, D1, shapes, K0=None, K1=None, iters=200, maxpts=
         inl = np.linalg.norm(X0 @ R.T + t - X1, axis=1) < thr
     # X1 = R X0 + t maps camera 0 to camera 1
     return dict(R=R.T, t=-R.T @ t, metric=True, K0=K0, K1=K1, n_inl=int(inl.sum()),
-                reliable=int(inl.sum()) >= MIN_INLIERS_DEPTH)
+                reliable=int(inl.sum()) >= tn.pose_min_inliers_depth)
 
 
-def _depth_at(D, p, max_px=2.0, nearest=None):
+def _depth_at(D, p, max_px=TUNING.pose_depth_reach_px, nearest=None):
     """Depth of D at pixels p (M,2), NaN where none or outside the image: the pixel's own
     measurement, or the nearest one within max_px (`nearest`: always; None: where D is sparse,
-    under 30 % of its pixels valid)."""
+    under TUNING.pose_sparse_fraction of its pixels valid)."""
     h, w = D.shape
     u, v = np.round(p[:, 0]).astype(int), np.round(p[:, 1]).astype(int)
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
@@ -174,7 +176,7 @@ def _depth_at(D, p, max_px=2.0, nearest=None):
     valid = np.isfinite(D) & (D > 0)
     if not valid.any():
         return out
-    if (valid.mean() < 0.3) if nearest is None else nearest:
+    if (valid.mean() < TUNING.pose_sparse_fraction) if nearest is None else nearest:
         filled, dist = nn_fill(D, valid)
         out[inside] = np.where(dist[v, u] <= max_px, filled[v, u], np.nan)
     else:
@@ -197,8 +199,8 @@ def pose_from_points(p0, p1, D0, shapes, K0, K1=None, iters=300):
         return None
     H1, W1 = shapes[1]
     c1 = ((W1 - 1) / 2, (H1 - 1) / 2)
-    thr = max(1.0, PNP_THRESHOLD * W1)
-    Ks = [K1] if K1 is not None else [_K(f, c1) for f in np.exp(np.linspace(np.log(0.42 * W1), np.log(1.4 * W1), 21))]
+    thr = max(1.0, TUNING.pose_pnp_threshold * W1)
+    Ks = [K1] if K1 is not None else [_K(f, c1) for f in _focal_grid(W1, TUNING.pose_focal_grid)]
     best = None
     for K in Ks:
         try:
@@ -220,7 +222,7 @@ def pose_from_points(p0, p1, D0, shapes, K0, K1=None, iters=300):
         # the principal point (up to 5 % of the image off centre) and fy/fx are free with a
         # weak prior: a principal point held at the centre turns into rotation error (5 % of
         # the width at f = 0.8 W: 3.6 deg). Refined on the RANSAC inliers, then once more on
-        # the matches within PNP_REFINE_WIDEN thresholds of that fit.
+        # the matches within TUNING.pose_pnp_refine_widen thresholds of that fit.
         def K_of(x):
             return np.array([[np.exp(x[6]), 0, c1[0] + x[8] * W1], [0, np.exp(x[6] + x[7]), c1[1] + x[9] * H1], [0, 0, 1.0]])
 
@@ -234,11 +236,11 @@ def pose_from_points(p0, p1, D0, shapes, K0, K1=None, iters=300):
 
             def res(x):
                 proj, _ = cv2.projectPoints(Xi, x[:3], x[3:6], K_of(x), None)
-                prior = np.r_[x[7] / FY_FX_SIGMA, x[8] / PP_SIGMA, x[9] / PP_SIGMA]
+                prior = np.r_[x[7] / TUNING.pose_fy_fx_sigma, x[8] / TUNING.pose_pp_sigma, x[9] / TUNING.pose_pp_sigma]
                 return np.r_[(proj.reshape(-1, 2) - bi).ravel() / thr, prior]
 
             x = least_squares(res, x, loss='soft_l1', max_nfev=100).x
-            sel = err(x, K_of(x)) < PNP_REFINE_WIDEN * thr
+            sel = err(x, K_of(x)) < TUNING.pose_pnp_refine_widen * thr
         K = K_of(x)
     else:
         rvec, tvec = cv2.solvePnPRefineLM(X[inl], b[inl], K, None, rvec, tvec)
@@ -247,7 +249,7 @@ def pose_from_points(p0, p1, D0, shapes, K0, K1=None, iters=300):
     R = cv2.Rodrigues(x[:3].reshape(3, 1))[0]
     # x1 = R X0 + t maps camera 0 to camera 1
     return dict(R=R.T, t=-R.T @ x[3:6], metric=True, K0=K0, K1=K, n_inl=n_inl,
-                reliable=n_inl >= MIN_INLIERS_DEPTH)
+                reliable=n_inl >= TUNING.pose_min_inliers_depth)
 
 
 def _swapped(r):
@@ -277,7 +279,7 @@ def manhattan_focal(grey, hyps=300, tol_deg=2.0, minlen=15):
     mid, u = (p + q) / 2, (q - p) / ln[:, None]
     tri = np.stack([rng.choice(n, 3, replace=False, p=ln / ln.sum()) for _ in range(hyps)])
     st = np.sin(np.radians(tol_deg))
-    fs = np.exp(np.linspace(np.log(0.4 * W), np.log(1.5 * W), 36))
+    fs = _focal_grid(W, TUNING.pose_manhattan_grid)
     scores = []
     for f in fs:
         N = np.cross(np.c_[p, np.full(n, f)], np.c_[q, np.full(n, f)])     # segment planes
@@ -305,7 +307,7 @@ def _sampson(F, a, b):
     return np.sum(x1 * Fx0, 1) / np.sqrt(Fx0[:, 0] ** 2 + Fx0[:, 1] ** 2 + Ftx1[:, 0] ** 2 + Ftx1[:, 1] ** 2 + 1e-30)
 
 
-def _E_pose(a, b, K0, K1, method=cv2.USAC_MAGSAC, thr=1.0):
+def _E_pose(a, b, K0, K1, method=cv2.USAC_MAGSAC, thr=TUNING.pose_epipolar_px):
     n0 = cv2.undistortPoints(a.reshape(-1, 1, 2), K0, None).reshape(-1, 2)
     n1 = cv2.undistortPoints(b.reshape(-1, 1, 2), K1, None).reshape(-1, 2)
     try:   # USAC asserts on degenerate samples (e.g. matches on one line) instead of failing
@@ -325,6 +327,7 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
     from scipy.optimize import least_squares
     from scipy.spatial.transform import Rotation
 
+    tn = TUNING
     if len(p0) < 8:
         return None
     if K0 is not None and K1 is not None:
@@ -333,20 +336,22 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
             return None
         R, t, m = r
         return dict(R=R.T, t=-R.T @ t, metric=False, K0=K0, K1=K1, n_inl=int(m.sum()),
-                    reliable=int(m.sum()) >= MIN_INLIERS_IMAGE, inliers=(p0[m], p1[m]))
+                    reliable=int(m.sum()) >= tn.pose_min_inliers_image, inliers=(p0[m], p1[m]))
     (H0, W0), (H1, W1) = shapes
     c = [((W0 - 1) / 2, (H0 - 1) / 2), ((W1 - 1) / 2, (H1 - 1) / 2)]
-    lo, hi = np.log([0.45 * W0, 0.45 * W1]), np.log([1.3 * W0, 1.3 * W1])
+    f_lo, f_hi = tn.pose_image_focal_range
+    lo, hi = np.log([f_lo * W0, f_lo * W1]), np.log([f_hi * W0, f_hi * W1])
     # per-view focal prior: the given K (firm), a vanishing-point estimate, or the range's middle
     lp, wp = np.zeros(2), np.zeros(2)
     for v, (K, g) in enumerate(((K0, greys[0]), (K1, greys[1]))):
         if K is not None:
-            lp[v], wp[v] = np.log(K[0, 0]), 100.0
+            lp[v], wp[v] = np.log(K[0, 0]), tn.pose_prior_given
             continue
         f, peak = manhattan_focal(g)
-        lp[v], wp[v] = (np.log(f), 0.3) if (f is not None and peak > 1.0) else ((lo[v] + hi[v]) / 2, 0.05)
+        lp[v], wp[v] = ((np.log(f), tn.pose_prior_vanishing) if (f is not None and peak > 1.0)
+                        else ((lo[v] + hi[v]) / 2, tn.pose_prior_none))
     try:
-        F, fm = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, 1.0, 0.999, 10000)
+        F, fm = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, tn.pose_epipolar_px, 0.999, 10000)
     except cv2.error:    # degenerate matches: USAC asserts rather than failing
         return None
     if F is None or F.shape[0] != 3 or fm is None:
@@ -385,17 +390,15 @@ def pose_from_images(p0, p1, shapes, greys, K0=None, K1=None):
     K1f = K1 if K1 is not None else _K(g[1], c[1])
     # the pose once more from the essential matrix with the fitted focal lengths, over all
     # matches, kept where it explains more of them: the joint fit bends the rotation to absorb
-    # what the intrinsics get wrong (171 validation scenes, images only, failures counted:
-    # median rotation error 8.88 -> 8.37 deg; taken always, 8.24, but with single scenes
-    # thrown from 4 to 44 deg)
+    # what the intrinsics get wrong (taken always, it throws single scenes far off; doc/tuning.md)
     # (whether the estimate is reliable stays the joint fit's decision: over all matches, a
     # dozen inliers turn up in unrelated views too)
-    reliable = len(a) >= MIN_INLIERS_IMAGE
+    reliable = len(a) >= tn.pose_min_inliers_image
     e = _E_pose(p0, p1, K0f, K1f, method=cv2.USAC_ACCURATE)
 
-    def support(R, t):         # matches within 1 px of their epipolar lines under K0f, K1f
+    def support(R, t):         # matches near their epipolar lines under K0f, K1f
         Fm = np.linalg.inv(K1f).T @ _skew(t) @ R @ np.linalg.inv(K0f)
-        return int(np.count_nonzero(np.abs(_sampson(Fm, p0, p1)) < 1.0))
+        return int(np.count_nonzero(np.abs(_sampson(Fm, p0, p1)) < tn.pose_epipolar_px))
 
     if e is not None and support(e[0], e[1]) > support(R, t):
         R, t, m = e
@@ -421,7 +424,7 @@ def translation_length(r, depth0=None, depth1=None, min_samples=5):
         if D is None or len(p) == 0:
             continue
         d = _depth_at(D, p, nearest=True)
-        ok = (z > 0) & (ang >= triangulate.MIN_PARALLAX_DEG) & np.isfinite(d)
+        ok = (z > 0) & (ang >= TUNING.tri_min_parallax_deg) & np.isfinite(d)
         ratios.append(d[ok] / z[ok])
     ratios = np.concatenate(ratios) if ratios else np.zeros(0)
     return float(np.median(ratios)) if len(ratios) >= min_samples else None
@@ -442,7 +445,7 @@ def relative_pose(rgb0, rgb1, depth0=None, depth1=None, K0=None, K1=None, feats=
     shapes = (rgb0.shape[:2], rgb1.shape[:2])
     if depth0 is not None and depth1 is not None:
         D0, D1 = (np.asarray(x, np.float32) for x in (depth0, depth1))
-        if np.mean(np.isfinite(D0) & (D0 > 0)) < 0.3:        # sparse: nearest measurement
+        if np.mean(np.isfinite(D0) & (D0 > 0)) < TUNING.pose_sparse_fraction:   # sparse: nearest measurement
             D0, D1 = (_nearest_filled(D) for D in (D0, D1))
         out = pose_from_depth(p0, p1, D0, D1, shapes, K0, K1)
         if out is not None:

@@ -22,11 +22,10 @@ import math
 import cv2
 import numpy as np
 
-MAX_AXIS_DEG = 15.0     # optical axes of a stereo pair within this angle
-MAX_FORWARD = 0.3       # and the baseline's component along the viewing direction at most this share
-MIN_DEPTH_BASELINES = 2.0  # without samples, disparities cover depths from this many baselines
-BLOCK = 5
-MAX_DEPTH_SAMPLES = 2.0  # disparities for depths beyond this many times the farthest sample are dropped
+from magp_ros.engine.tuning import TUNING
+
+# (the tuned values are TUNING.stereo_*; this alias stays while reconstructor.py reads it)
+MAX_DEPTH_SAMPLES = TUNING.stereo_max_depth_samples
 
 
 def _rot_between_deg(a, b):
@@ -35,16 +34,17 @@ def _rot_between_deg(a, b):
 
 def side_by_side(T0, T1):
     """Whether view 1 (cam_to_world T1) is view 0's right-hand stereo partner: optical axes
-    within MAX_AXIS_DEG, the baseline sideways (at most MAX_FORWARD of it along the view), and
+    within TUNING.stereo_max_axis_deg, the baseline sideways (at most TUNING.stereo_max_forward
+    of it along the view), and
     view 1 to the right of view 0 rather than above or below it."""
     z0, z1 = T0[:3, 2], T1[:3, 2]
     b = T1[:3, 3] - T0[:3, 3]
     B = float(np.linalg.norm(b))
-    if B <= 0 or _rot_between_deg(z0, z1) > MAX_AXIS_DEG:
+    if B <= 0 or _rot_between_deg(z0, z1) > TUNING.stereo_max_axis_deg:
         return False
     z = (z0 + z1) / np.linalg.norm(z0 + z1)
     off = T0[:3, :3].T @ b                                  # the baseline in camera 0
-    return abs(np.dot(b / B, z)) <= MAX_FORWARD and off[0] > 0 and abs(off[1]) <= off[0]
+    return abs(np.dot(b / B, z)) <= TUNING.stereo_max_forward and off[0] > 0 and abs(off[1]) <= off[0]
 
 
 def rectification(K0, K1, T0, T1):
@@ -71,6 +71,7 @@ def pair_depth(grey0, grey1, scale, K0, K1, T0, T1, shape, z_min=None, z_max=Non
     right-hand stereo partner, else None. grey0, grey1: the grey images downscaled by `scale`
     (`triangulate.grey_image`); K0, K1 at the input resolution. `z_min`: the nearest depth to
     search (None: a few baselines); `z_max`: depths beyond it are dropped (None: none)."""
+    t = TUNING
     h, w = shape
     S = np.diag([scale, scale, 1.0])
     S[:2, 2] = 0.5 * scale - 0.5                            # pixel centres, as cv2.resize maps them
@@ -80,19 +81,21 @@ def pair_depth(grey0, grey1, scale, K0, K1, T0, T1, shape, z_min=None, z_max=Non
     H0, H1, K_new, R_new, B = rectification(S @ K0, S @ K1, T0, T1)
     r0, r1 = (cv2.warpPerspective(g, H, (wk, hk), flags=cv2.INTER_LINEAR) for g, H in ((grey0, H0), (grey1, H1)))
     f = K_new[0, 0]
-    z_min = MIN_DEPTH_BASELINES * B if z_min is None or not z_min > 0 else z_min
+    z_min = t.stereo_min_depth_baselines * B if z_min is None or not z_min > 0 else z_min
     num = int(min(max(16, math.ceil(f * B / z_min / 16) * 16), max(16, (wk // 2) // 16 * 16)))
-    if wk <= num + BLOCK or hk < BLOCK:
+    block = t.stereo_block
+    if wk <= num + block or hk < block:
         return None                      # too small to search a single disparity range
-    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=BLOCK,
-                                 P1=8 * BLOCK * BLOCK, P2=32 * BLOCK * BLOCK, disp12MaxDiff=1,
-                                 uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=block,
+                                 P1=t.stereo_p1 * block * block, P2=t.stereo_p2 * block * block,
+                                 disp12MaxDiff=t.stereo_disp12_max_diff, uniquenessRatio=t.stereo_uniqueness,
+                                 speckleWindowSize=t.stereo_speckle_window, speckleRange=t.stereo_speckle_range,
                                  mode=cv2.STEREO_SGBM_MODE_SGBM)
-    # (SGBM leaves the left border unmatched as wide as the disparity range. Padding the pair by
-    # that much matched part of it, but its sparse false far matches there were spread over
-    # the border's holes by the hole fill: held-out stereo AbsRel 0.047 -> 0.065)
+    # (SGBM leaves the left border unmatched as wide as the disparity range. The pair is not
+    # padded for it: the sparse false far matches padding gives there would be spread over the
+    # border's holes by the hole fill; doc/tuning.md)
     disp = sgbm.compute(r0, r1).astype(np.float32) / 16.0
-    disp[disp <= 0.5] = np.nan
+    disp[disp <= t.stereo_min_disparity] = np.nan
     if z_max is not None and z_max > 0:
         disp[disp < f * B / z_max] = np.nan         # far beyond everything triangulated: a mismatch
     # back to view 0's own pixels: each samples the disparity of the rectified pixel it maps

@@ -24,27 +24,19 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-MAX_SIDE = 400          # features are found on the image downscaled to this long side
-BAND_PX = 2.0           # epipolar band half-width, pixels at MAX_SIDE
-RATIO = 0.8             # Lowe's ratio test among the candidates inside the band
-MIN_PARALLAX_DEG = 0.5  # smaller ray angles give depths too uncertain to use
-MIN_POINTS = 5          # fewer samples than this are no evidence of the view's scale (verified matches)
-PATCH_R = 7             # photometric check: (2r+1)^2 patch at MAX_SIDE
-MIN_ZNCC = 0.8          # (held-out scenes 0-39, wide-baseline rigs: wrong matches kept 1068 -> 135,
-                        #  right ones 7093 -> 6561)
+from magp_ros.engine.tuning import TUNING
 
-CARRY_ONLY_FRACTION = 0.3   # posed views with depth at this share of pixels are carried in, not matched
-
-N_FEATURES = 8000       # many weak features: the low-contrast floors and walls need samples too
-CONTRAST = 0.002        # (0.02 -> 0.002 took image+camera delta<1.25 from 0.54 to 0.67)
+# (the tuned values are TUNING.tri_*; this alias stays while reconstructor.py reads it)
+MIN_POINTS = TUNING.tri_min_points
 
 
-def features(rgb, nfeatures=N_FEATURES, layers=3, max_side=MAX_SIDE, denoise=True):
+def features(rgb, nfeatures=TUNING.tri_n_features, layers=TUNING.tri_sift_layers, max_side=TUNING.tri_max_side,
+             denoise=True):
     """uint8 RGB (H,W,3) or grey -> (keypoints (N,2) float64 in input pixels, RootSIFT
     descriptors (N,128) float32), found on the image downscaled to `max_side` (None: as it is).
     Empty arrays when the image has no texture."""
     grey, f = grey_image(rgb, max_side, denoise)
-    sift = cv2.SIFT_create(nfeatures=nfeatures, nOctaveLayers=layers, contrastThreshold=CONTRAST)
+    sift = cv2.SIFT_create(nfeatures=nfeatures, nOctaveLayers=layers, contrastThreshold=TUNING.tri_contrast)
     kp, desc = sift.detectAndCompute(grey, None)
     if desc is None or len(kp) == 0:
         return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
@@ -111,7 +103,7 @@ def epipolar_matches(f0, f1, F, band_px, chunk=256):
         cv = S[cb, np.arange(len(cols))]
         better = cv > col_best[cols]
         col_best[cols[better]], col_row[cols[better]] = cv[better], rows[cb[better]]
-        ok = np.isfinite(s1) & (dist(s1) < RATIO * np.where(np.isfinite(s2), dist(s2), np.inf))
+        ok = np.isfinite(s1) & (dist(s1) < TUNING.tri_ratio * np.where(np.isfinite(s2), dist(s2), np.inf))
         i0.append(rows[ok])
         i1.append(cols[best[ok]])
     if not i0:
@@ -166,7 +158,7 @@ def _plane_normals(X, R):
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(ray, e1)
     tilts = []
-    for tilt, n_az in ((30, 8), (55, 8), (75, 12)):
+    for tilt, n_az in TUNING.tri_plane_tilts:
         t = np.radians(tilt)
         for az in np.linspace(0, 2 * np.pi, n_az, endpoint=False):
             tilts.append(-np.cos(t) * ray + np.sin(t) * (np.cos(az) * e1 + np.sin(az) * e2))
@@ -220,7 +212,7 @@ def plane_zncc(grey_i, grey_j, uv, z, n, K_i, K_j, T_ij, a, na, r):
     return np.nan_to_num(zn, nan=-1.0)
 
 
-def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
+def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=TUNING.tri_patch_r):
     """Best ZNCC (M,) over surface orientations between the (2r+1)^2 patch of view i around
     each pixel uv (M,2) and view j's image through the plane at depth z with that orientation
     (`plane_zncc`). grey_*: float32 (H,W). -1 where a patch leaves an image.
@@ -248,7 +240,7 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=PATCH_R):
         zn = plane_zncc(grey_i, grey_j, uv[todo], np.repeat(z[todo, None], n.shape[1], 1), n, K_i, K_j, T,
                         a[todo], na[todo], r)
         best[todo] = np.maximum(best[todo], zn.max(1))
-        todo = todo[best[todo] < MIN_ZNCC]
+        todo = todo[best[todo] < TUNING.tri_min_zncc]
     return best
 
 
@@ -266,7 +258,7 @@ def sensor_noise(rgb):
     if rgb.ndim != 3 or rgb.shape[2] < 3 or min(rgb.shape[:2]) < 8:
         return 0.0
     x = rgb.astype(np.float32)
-    h, w, s = x.shape[0] - 2, x.shape[1] - 2, NOISE_STRIDE
+    h, w, s = x.shape[0] - 2, x.shape[1] - 2, TUNING.tri_noise_stride
     r = sum(_NOISE_FILTER[dy, dx] * x[dy:dy + h:s, dx:dx + w:s, :3]           # the filter at
             for dy in range(3) for dx in range(3)).reshape(-1, 3)             # every s-th pixel
     sigma = np.inf
@@ -281,24 +273,18 @@ def sensor_noise(rgb):
 
 # Gain 1 on white noise, so its response's spread is the noise's std.
 _NOISE_FILTER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32) / 6.0
-NOISE_STRIDE = 3        # sensor_noise reads every 3rd pixel's response: ~13k of them at 400x300
-DENOISE_SIGMA = 1.5     # sensor noise (grey levels per channel, at the grey image's scale)
-DENOISE_BLUR = 0.8      # above which the grey image gets this Gaussian blur (px): grey_image
 
 
-def grey_image(rgb, max_side=MAX_SIDE, denoise=True):
+def grey_image(rgb, max_side=TUNING.tri_max_side, denoise=True):
     """Grey uint8 image downscaled to `max_side` on its long side (None: as it is), and the
     scale factor: what features are found on and matches are checked on.
 
     `denoise`: smoothed where the sensor noise left after downscaling (`sensor_noise` of the
-    downscaled colour image; 1-3 ms) is above DENOISE_SIGMA. At 640x480, noise of std
-    2 is averaged down to 0.9 and left alone. With noise, SIFT's low contrast threshold takes noise
-    extrema for keypoints and the ZNCC check fails on low-contrast texture. On 80 validation
-    scenes (320x240) with noise of std 2 image+camera delta<1.25 went 0.633 -> 0.657; with
-    std 1 smoothing gave image+camera 0.652 -> 0.662 but image-only depth 0.583 -> 0.573, so
-    the threshold lies between; clean images lose detail to it (0.698 -> 0.683, session 12)
-    and are left alone. Image-only pose estimation (`relpose`) passes False: its rotations
-    got worse when smoothed (noise std 2: 7.9° -> 8.5° median)."""
+    downscaled colour image; 1-3 ms) is above TUNING.tri_denoise_sigma. At 640x480, noise of
+    std 2 is averaged down to 0.9 and left alone. With noise, SIFT's low contrast threshold
+    takes noise extrema for keypoints and the ZNCC check fails on low-contrast texture; clean
+    images would lose detail to the blur, so they are left alone. Image-only pose estimation
+    (`relpose`) passes False: its rotations get worse when smoothed (doc/tuning.md)."""
     h, w = rgb.shape[:2]
     f = min(1.0, max_side / max(h, w)) if max_side else 1.0
     g = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
@@ -306,8 +292,8 @@ def grey_image(rgb, max_side=MAX_SIDE, denoise=True):
         g = cv2.resize(g, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
     if denoise and rgb.ndim == 3:
         small = rgb if f >= 1.0 else cv2.resize(rgb, g.shape[::-1], interpolation=cv2.INTER_AREA)
-        if sensor_noise(small) > DENOISE_SIGMA:
-            g = cv2.GaussianBlur(g, (0, 0), DENOISE_BLUR)
+        if sensor_noise(small) > TUNING.tri_denoise_sigma:
+            g = cv2.GaussianBlur(g, (0, 0), TUNING.tri_denoise_blur)
     return g, f
 
 
@@ -317,20 +303,16 @@ def _scaled_K(K, f):
     return S @ K
 
 
-MAX_FOOTPRINT = 8       # pixels: the largest square a carried depth pixel covers in the view
-
-
-def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, min_neighbours=4):
+def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, min_neighbours=TUNING.tri_gap_neighbours):
     """View j's measured depth carried into view i -> (H,W) float32 depth in view i, NaN where
     nothing lands. Every valid pixel of j is projected and covers its footprint there: a
     square as wide as the pixel appears from view i (f_i z_j / (f_j z_i), up to
-    MAX_FOOTPRINT), so a surface view i sees closer than view j does stays whole instead of
+    TUNING.tri_max_footprint), so a surface view i sees closer than view j does stays whole instead of
     breaking into dots with the background showing through. Where several land on one pixel
     the nearest wins (a z-buffer: what view j sees behind a foreground object in view i is
     hidden there). Gaps left by slanted surfaces are closed with the nearest neighbour where
-    at least `min_neighbours` of the 8 around are filled.
-    (Splatting single pixels, on 40 held-out scenes of 3 views each carried into another:
-    57 % of the pixels covered, 7.2 % of them off by > 25 %; with footprints 70 % and 3.7 %.)"""
+    at least `min_neighbours` of the 8 around are filled. (Footprints rather than single
+    pixels: more of the view covered, and fewer wrong depths: doc/tuning.md.)"""
     h, w = shape_i
     # pixel (u, v) at depth z in view j lands at q = z P [u, v, 1] + p in view i (homogeneous;
     # its third coordinate is the depth in view i); on j's whole pixel grid at once
@@ -341,7 +323,7 @@ def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, min_neighbours=4):
     gu = np.arange(z.shape[1], dtype=np.float32)[None]
     gv = np.arange(z.shape[0], dtype=np.float32)[:, None]
     qx, qy, zi = ((P[k, 0] * gu + P[k, 1] * gv + P[k, 2]) * z + p[k] for k in range(3))
-    m = MAX_FOOTPRINT
+    m = TUNING.tri_max_footprint
     with np.errstate(divide="ignore", invalid="ignore"):
         x, y = qx / zi, qy / zi
         # invalid depth (NaN, 0, inf) and points behind view i or outside it land nowhere
@@ -350,8 +332,8 @@ def transfer_depth(depth_j, K_j, T_j, K_i, T_i, shape_i, min_neighbours=4):
         return np.full((h, w), np.nan, np.float32)
     x, y, zi = x[ok], y[ok], zi[ok]
     f_ratio = np.float32(np.sqrt(abs(np.linalg.det(K_i[:2, :2]) / np.linalg.det(K_j[:2, :2]))))
-    # (a pixel up to 1.25 wide stays one: the gap closing below covers what it leaves)
-    size = np.clip(np.ceil(f_ratio * z[ok] / zi - 0.25), 1, m).astype(np.int64)
+    # (a pixel a little over one wide stays one: the gap closing below covers what it leaves)
+    size = np.clip(np.ceil(f_ratio * z[ok] / zi - TUNING.tri_footprint_slack), 1, m).astype(np.int64)
     out = np.full(h * w, np.inf, np.float32)
     counts = np.bincount(size, minlength=m + 1)             # (not np.unique: a sort, 10 ms at VGA)
     for k in np.flatnonzero(counts):
@@ -391,15 +373,15 @@ def carried_depth(K, T, depth, i, shape_i):
 
 def carried_whole(depth):
     """Whether a posed view's depth (None or (H,W), NaN invalid) is dense enough (at least
-    CARRY_ONLY_FRACTION of its pixels) to be carried into other views whole rather than
+    TUNING.tri_carry_only_fraction of its pixels) to be carried into other views whole rather than
     matched against."""
-    return depth is not None and np.count_nonzero(np.isfinite(depth)) >= CARRY_ONLY_FRACTION * depth.size
+    return depth is not None and np.count_nonzero(np.isfinite(depth)) >= TUNING.tri_carry_only_fraction * depth.size
 
 
 def metric_evidence(images, K, T, depth, views, cache=None):
     """For each view index in `views` (posed, with K, without depth): (pixels (M,2), metric depth
     (M,)) of features triangulated against every other posed view but those with dense depth
-    (at least CARRY_ONLY_FRACTION of the pixels: they give theirs through `carried_depth`).
+    (at least TUNING.tri_carry_only_fraction of the pixels: they give theirs through `carried_depth`).
     K, T, depth: per-view lists with None where not given. `cache`: a dict kept between calls on the same images, so their features and
     grey images are computed once."""
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
@@ -415,20 +397,21 @@ def metric_evidence(images, K, T, depth, views, cache=None):
                 continue
             if carried_whole(depth[j]):
                 # a posed depth camera's view already measures everything the two views both
-                # see: `carried_depth` brings it in (matching features against it too gave the
-                # same accuracy in 4.6x the time). Sparse depth (another view's triangulated
+                # see: `carried_depth` brings it in (matching against it too costs time and adds
+                # no accuracy). Sparse depth (another view's triangulated
                 # features, in the second pass for views posed by matching) carries too little
                 continue
             for k in (i, j):
                 if k not in feats:
                     feats[k] = features(images[k])
             h, w = images[i].shape[:2]
-            band = BAND_PX * max(h, w) / MAX_SIDE if max(h, w) > MAX_SIDE else BAND_PX
+            band_px, max_side = TUNING.tri_band_px, TUNING.tri_max_side
+            band = band_px * max(h, w) / max_side if max(h, w) > max_side else band_px
             i0, i1 = epipolar_matches(feats[i], feats[j], fundamental(K[i], K[j], T[i], T[j]), band)
             if len(i0):
                 p0, p1 = feats[i][0][i0], feats[j][0][i1]
                 z0, z1, ang = triangulate(p0, p1, K[i], K[j], T[i], T[j])
-                ok = (z0 > 0) & (z1 > 0) & (ang >= MIN_PARALLAX_DEG)
+                ok = (z0 > 0) & (z1 > 0) & (ang >= TUNING.tri_min_parallax_deg)
                 p0, z0 = p0[ok], z0[ok]
                 for k in (i, j):
                     if k not in greys:
@@ -436,7 +419,7 @@ def metric_evidence(images, K, T, depth, views, cache=None):
                         greys[k] = g.astype(np.float32), f
                 (gi, fi), (gj, fj) = greys[i], greys[j]
                 ok = photo_consistent(gi, gj, (p0 + 0.5) * fi - 0.5, z0, _scaled_K(K[i], fi), _scaled_K(K[j], fj),
-                                      T[i], T[j]) >= MIN_ZNCC
+                                      T[i], T[j]) >= TUNING.tri_min_zncc
                 uv_all.append(p0[ok])
                 z_all.append(z0[ok])
         if uv_all:
@@ -446,7 +429,7 @@ def metric_evidence(images, K, T, depth, views, cache=None):
     return out
 
 
-def neighbour_consistent(uv, z, k=6, tol=np.log(1.3)):
+def neighbour_consistent(uv, z, k=TUNING.tri_neighbour_k, tol=np.log(TUNING.tri_neighbour_tol)):
     """bool (M,): samples whose log depth is within tol of the median of their k nearest image
     neighbours (a wrong match lands far from the surface its neighbours agree on)."""
     from scipy.spatial import cKDTree
