@@ -36,7 +36,7 @@ class Tuning:
     tri_plane_tilts: tuple = ((30, 8), (55, 8), (75, 12))   # (tilt degrees, azimuths) of the tried plane normals
     tri_neighbour_k: int = 6              # image neighbours a sample's log depth is compared with
     tri_neighbour_tol: float = 1.3        # depth ratio to the neighbours' median beyond which a sample is dropped
-    tri_carry_only_fraction: float = 0.3  # share of valid pixels from which a posed view's depth is carried, not matched
+    tri_carry_only_fraction: float = 0.3  # valid-pixel share from which a posed view's depth is carried in, not matched
     tri_max_footprint: int = 8            # px: largest square one carried depth pixel covers in the other view
     tri_footprint_slack: float = 0.25     # px: a carried pixel up to 1 + this wide stays one pixel
     tri_gap_neighbours: int = 4           # filled of the 8 neighbours needed to close a gap in carried depth
@@ -64,7 +64,7 @@ class Tuning:
     grow_min_zncc: float = 0.85           # ZNCC a grown cell's patch must reach
     grow_min_std: float = 1.0             # grey levels: flatter patches are textureless and never grown
     grow_peak_margin: float = 0.05        # ZNCC margin over half a cell nearer or farther on the epipolar line
-    grow_refine: tuple = (0.98, 1.02)     # depth factors: the best plane's depth is retried this much nearer and farther
+    grow_refine: tuple = (0.98, 1.02)     # depth factors the best plane's depth is retried at, nearer and farther
     grow_max_iters: int = 30              # growth steps (one cell ring each)
 
     # ---------------------------------------------------------------- fill (depth prior)
@@ -79,7 +79,7 @@ class Tuning:
     pose_ratio: float = 0.85              # Lowe's ratio test of pose matching
     pose_min_inliers_depth: int = 12      # 3D / PnP inliers for a metric estimate to be reliable
     pose_min_inliers_image: int = 10      # epipolar inliers for an image-only estimate to be reliable
-    pose_focal_grid: tuple = (0.42, 1.4, 21)    # (low, high of the width, count): log grid of unknown focals, depth/PnP paths
+    pose_focal_grid: tuple = (0.42, 1.4, 21)  # (low, high of width, count): log grid of unknown focals (depth, PnP)
     pose_focal_guesses: tuple = (0.6, 0.85, 1.15)   # focals (of the width) of the loose 3D MSAC pass
     pose_msac_loose: float = 0.07         # of the depth: inlier distance of the loose 3D MSAC pass
     pose_msac_tight: float = 0.025        # of the depth: inlier distance of the final 3D MSAC and refits
@@ -99,7 +99,7 @@ class Tuning:
     pose_prior_vanishing: float = 0.3     # weight of a vanishing-point focal estimate
     pose_prior_none: float = 0.05         # weight of the range's middle when there is neither
     pose_manhattan_grid: tuple = (0.4, 1.5, 36)     # (low, high of the width, count): focals tried by vanishing points
-    pose_epipolar_px: float = 1.0         # px: epipolar inlier distance (fundamental, essential) and of a supporting match
+    pose_epipolar_px: float = 1.0         # px: epipolar inlier distance (F, E) and of a supporting match
 
     # ---------------------------------------------------------------- network input
     sweep_min_zncc: float = 0.6           # plane-sweep ZNCC a reliable match must exceed

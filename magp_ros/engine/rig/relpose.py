@@ -122,7 +122,8 @@ def pose_from_depth(p0, p1, D0, D1, shapes, K0=None, K1=None, iters=200, maxpts=
         best = (-1.0, None)
         for g0 in guesses(K0, c0, W0):
             for g1 in guesses(K1, c1, W1):
-                sc, _, _, inl = _msac3d(_backproject(A, e0, g0), _backproject(B, e1, g1), tn.pose_msac_loose * zz, samples)
+                sc, _, _, inl = _msac3d(_backproject(A, e0, g0), _backproject(B, e1, g1), tn.pose_msac_loose * zz,
+                                        samples)
                 if sc > best[0]:
                     best = (sc, inl)
         inl = best[1]
