@@ -69,11 +69,12 @@ def test_depth_camera_holes_filled_at_the_holes_only_match_the_full_image_path(m
     rng = np.random.default_rng(0)
     D = [simulate_depth_sensor(s['depth'][i], s['rgb'][i], rng, 'realistic', normal=s['normal'][i],
                                K=s['K'][i]) for i in range(2)]
-    assert 0 < np.mean(~np.isfinite(D[0])) < R.HOLES_AT_PIXELS
     rec = R.Reconstructor(num_threads=1)
+    assert 0 < np.mean(~np.isfinite(D[0])) < rec.tuning.holes_at_pixels
     args = dict(K=list(s['K']), cam_to_world=list(s['cam_to_world']), depth=D, points=False)
     at_holes = rec(list(s['rgb']), **args)
-    monkeypatch.setattr(R, 'HOLES_AT_PIXELS', 0.0)           # every view through the full path
+    import dataclasses
+    rec.tuning = dataclasses.replace(rec.tuning, holes_at_pixels=0.0)   # every view through the full path
     full = rec(list(s['rgb']), **args)
     np.testing.assert_allclose(at_holes['depth'], full['depth'], rtol=2e-6)
     for i in range(2):

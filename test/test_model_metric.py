@@ -129,10 +129,11 @@ def test_filled_holes_are_less_confident_than_measured_pixels(rec, scene):
     measured pixels; the published confidence puts the holes below them (by the error
     factor measured for each kind of input), so a threshold drops fills before measurements."""
     from magp_ros.engine import confidence
+    from magp_ros.engine.tuning import TUNING
 
     imgs, K, T, D = _inputs(scene, COMBOS["2 views, K + pose + depth"])   # realistic, sparse 3 %
     out = rec(imgs, K=K, cam_to_world=T, depth=D)
-    for v, k in ((0, confidence.FILL_ERROR_FACTOR[1]), (1, confidence.FILL_ERROR_FACTOR[0])):
+    for v, k in ((0, TUNING.fill_error_factor[1]), (1, TUNING.fill_error_factor[0])):
         valid = np.isfinite(D[v])
         assert 0 < valid.mean() < 1
         c = out["confidence"][v]
@@ -143,11 +144,11 @@ def test_filled_holes_are_less_confident_than_measured_pixels(rec, scene):
     valid[0] = True                                          # 25 %: dense input with holes
     f = confidence.filled_confidence(conf, valid)
     np.testing.assert_array_equal(f[valid], 40.0)
-    np.testing.assert_allclose(f[~valid], 40.0 / confidence.FILL_ERROR_FACTOR[1], rtol=1e-6)
+    np.testing.assert_allclose(f[~valid], 40.0 / TUNING.fill_error_factor[1], rtol=1e-6)
     valid[:] = False
     valid[0, 0] = True                                       # 5 %: sparse input
     f = confidence.filled_confidence(conf, valid)
-    np.testing.assert_allclose(f[~valid], 40.0 / confidence.FILL_ERROR_FACTOR[0], rtol=1e-6)
+    np.testing.assert_allclose(f[~valid], 40.0 / TUNING.fill_error_factor[0], rtol=1e-6)
 
 
 def _overlapping_scene(kind, rig):

@@ -243,17 +243,17 @@ def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
     full = np.where(samples, gt, np.median(gt[samples])).astype(np.float32)   # a crude prior
     out = monocular_away_from_samples(mono, full, samples)
     d = cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)   # px to the nearest sample
-    near = d < composition.SAMPLES_REACH[0] * w - 1
+    near = d < TUNING.samples_reach[0] * w - 1
     assert near.mean() > 0.2
     field = composition.local_scale_field(mono, full, samples)
-    assert 0 < composition.NEAR_MONO_WEIGHT < 1
-    a = composition.NEAR_MONO_WEIGHT * np.clip(d / (composition.NEAR_MONO_RAMP * w), 0, 1)
+    assert 0 < TUNING.near_mono_weight < 1
+    a = TUNING.near_mono_weight * np.clip(d / (TUNING.near_mono_ramp * w), 0, 1)
     expect = np.exp((1 - a) * np.log(full) + a * (np.log(mono) + field))
     np.testing.assert_allclose(out[near], expect[near], rtol=1e-5)
     np.testing.assert_allclose(out[samples], full[samples], rtol=1e-6)     # the samples are kept
     # the right third, far from every sample: mono's shape (drift included) at one scale, the
     # samples' median ratio (about 1/3, over the drift where they are)
-    far = (xx > 2 * w // 3) & (d > composition.SAMPLES_REACH[1] * w + 1)
+    far = (xx > 2 * w // 3) & (d > TUNING.samples_reach[1] * w + 1)
     assert far.mean() > 0.2
     k = out[far] / mono[far]
     assert k.std() / k.mean() < 0.01
@@ -343,11 +343,11 @@ def test_composed_views_publish_the_accuracy_measured_for_the_composition():
     samples[120, 20] = True
     c = confidence.composed_confidence(samples)
     acc = 1 - 1 / c                                         # the confidence head's terms
-    assert acc[120, 20] == pytest.approx(confidence.SAMPLE_ACCURACY[0][1], abs=1e-6)
+    assert acc[120, 20] == pytest.approx(TUNING.sample_accuracy[0][1], abs=1e-6)
     row = acc[120, 20:]
     assert (np.diff(row) <= 1e-6).all() and row[-1] < 0.35  # falls along the row, away from it
     none = confidence.composed_confidence(np.zeros((h, w), bool))
-    np.testing.assert_allclose(1 - 1 / none, confidence.PRIOR_ACCURACY, rtol=1e-5)
+    np.testing.assert_allclose(1 - 1 / none, TUNING.prior_accuracy, rtol=1e-5)
 
     s = _scene(3)                                            # head+wrist: sparse rig samples
     calls = []

@@ -50,13 +50,16 @@ def grid(x):
     return np.round(np.asarray(x, np.float64) / GRID) * GRID
 
 
+UNIT_PIXELS = 40000    # about this many depth pixels give the unit's median (a subsample, not a tuned value)
+
+
 def metric_unit(T, D):
     """The scene's own unit of length, from the given metric inputs only (so it scales with
     them): the median of the given depths, else the mean distance of the posed cameras from
     their centroid, else 1 (no metric input: nothing to normalise)."""
     ds = [d.ravel() for d in D if d is not None]
     if ds:
-        step = max(1, sum(len(d) for d in ds) // 40000)     # which pixels: not the scale
+        step = max(1, sum(len(d) for d in ds) // UNIT_PIXELS)     # which pixels: not the scale
         z = np.concatenate([d[::step] for d in ds])
         z = z[np.isfinite(z)]
         if len(z) == 0:                                      # all valid samples between the stride

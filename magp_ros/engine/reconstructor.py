@@ -24,7 +24,8 @@ from magp_ros.engine.inputs import check_finite, check_inputs
 from magp_ros.engine.model import MAGP, MAGPConfig
 from magp_ros.engine.plan import Plan, Reconstruction
 from magp_ros.engine.rig.depth import rig_depth
-from magp_ros.engine.rig.fill import SPARSE_FRACTION, depth_prior
+from magp_ros.engine.rig.fill import depth_prior
+from magp_ros.engine.tuning import TUNING
 
 DEFAULT_RESOLUTION = 192  # model input width; height follows the aspect ratio
 
@@ -42,7 +43,6 @@ def limit_threads(n):
     threadpool_limits(limits=n, user_api="blas")
 
 
-HOLES_AT_PIXELS = 0.25  # views with at most this share of holes are corrected at the holes only
 
 
 def upsample_at(a, ys, xs, h0, w0):
@@ -144,6 +144,7 @@ class Reconstructor:
         # 31 -> 28 ms in bf16 (2 threads)
         self.model.dpt_head.to(memory_format=torch.channels_last)
         self._pool, self._pool_pid = None, None
+        self.tuning = TUNING            # the values the Reconstructor's own stages read
         self.triangulate = bool(triangulate)
         self.relpose = bool(relpose)
         if mono is False:
@@ -383,7 +384,7 @@ class Reconstructor:
         dense = [n == 0 for n in n_holes]
         # views with a few holes (a depth camera's) get the correction at their holes only:
         # the rest of the view is the given depth
-        few = [priors[i] is not None and 0 < n_holes[i] <= HOLES_AT_PIXELS * h0 * w0 for i in range(v)]
+        few = [priors[i] is not None and 0 < n_holes[i] <= self.tuning.holes_at_pixels * h0 * w0 for i in range(v)]
         rest = [i for i in range(v) if not (dense[i] or few[i])]
         depth_out = np.empty((v, h0, w0), np.float32)
         for i in range(v):
@@ -552,7 +553,7 @@ class _Work:
     def dense_samples(self, i):
         """View i's rig samples are dense (a stereo pair's or a depth view's carried in)."""
         h0, w0 = self.size
-        return i in self.rig_points and self.rig_points[i][1] >= SPARSE_FRACTION * h0 * w0
+        return i in self.rig_points and self.rig_points[i][1] >= TUNING.fill_sparse_fraction * h0 * w0
 
     @property
     def images_alone_twice(self):

@@ -111,5 +111,20 @@ class Tuning:
     shift_min_pixels: int = 16            # reliable sweep pixels below which no scale shift is applied
     mono_resize: str = "nearest_exact"    # OpenCV interpolation (INTER_*) of images resized for the mono net
 
+    # ---------------------------------------------------------------- the Reconstructor's composition
+    holes_at_pixels: float = 0.25         # share of holes up to which a depth view is corrected at its holes only
+    stereo_scale_samples: int = 20        # triangulated features on a stereo view that set its scale
+    stereo_near_margin: float = 1.5       # the sweep starts this many times nearer than the nearest sample
+    stereo_sample_quantiles: tuple = (0.01, 0.99)   # quantiles of the samples taken as nearest and farthest
+    scale_field_sigma: float = 0.04       # of the long side: reach of one sample's local scale
+    scale_field_floor: float = 1e-3       # sample weight (of its densest) below which the median scale takes over
+    samples_reach: tuple = (0.1, 0.15)    # of the long side: the samples' pass counts to the first, the prior alone from the second
+    near_mono_weight: float = 0.5         # share (in log depth) of the scaled prior near the samples
+    near_mono_ramp: float = 0.05          # of the long side: distance over which that share rises from 0 at a sample
+    sample_accuracy: tuple = ((0.0, 0.95), (0.0125, 0.88), (0.035, 0.54), (0.075, 0.39), (0.125, 0.32),
+                              (0.2, 0.32), (0.32, 0.30), (0.5, 0.30))   # (distance to the nearest sample of the long side, accuracy)
+    prior_accuracy: float = 0.062         # accuracy of a view that takes the prior's shape whole
+    fill_error_factor: tuple = (3.7, 30.0)   # error-rate ratio hole / measured pixel: (sparse input, dense input with holes)
+
 
 TUNING = Tuning()

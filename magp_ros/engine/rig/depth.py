@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from magp_ros.engine.tuning import TUNING
+
 def _pixels(uv, shape):
     """(rows, cols) of the pixels nearest the points uv (M,2), clipped to an image of `shape`."""
     h, w = shape
@@ -52,13 +54,10 @@ def rig_depth(images, K, T, D, cache=None):
             if carried is not None:
                 np.copyto(d, carried, where=np.isnan(d))
         n = int(np.isfinite(d).sum())
-        if n < tri.MIN_POINTS:
+        if n < TUNING.tri_min_points:
             continue
         out[i] = (d, n)
     return out
-
-
-STEREO_SCALE_SAMPLES = 20     # triangulated features on a stereo view that set its scale
 
 
 def growth_pairs(T, D, need, posed):
@@ -87,7 +86,7 @@ def stereo_pairs(images, K, T, views, evidence, cache):
     depth) that form a stereo pair with another of them: the left view's depth by semi-global
     matching (`magp_ros.engine.rig.stereo.pair_depth`, searched from a little nearer than its nearest
     triangulated sample to twice its farthest) and scaled to its triangulated features where
-    at least STEREO_SCALE_SAMPLES lie on it, the right view's that depth carried over
+    at least TUNING.stereo_scale_samples lie on it, the right view's that depth carried over
     (`transfer_depth`)."""
     from magp_ros.engine.rig import stereo
     from magp_ros.engine.rig import triangulate as tri
@@ -107,9 +106,9 @@ def stereo_pairs(images, K, T, views, evidence, cache):
             (ga, fa), (gb, _) = greys[a], greys[b]
             uv, z = evidence.get(a, (np.zeros((0, 2)), np.zeros(0)))
             z_min = z_max = None
-            if len(z) >= tri.MIN_POINTS:
-                z_min = float(np.quantile(z, 0.01)) / 1.5
-                z_max = float(np.quantile(z, 0.99)) * stereo.MAX_DEPTH_SAMPLES
+            if len(z) >= TUNING.tri_min_points:
+                z_min = float(np.quantile(z, TUNING.stereo_sample_quantiles[0])) / TUNING.stereo_near_margin
+                z_max = float(np.quantile(z, TUNING.stereo_sample_quantiles[1])) * TUNING.stereo_max_depth_samples
             shape = images[a].shape[:2]
             d = stereo.pair_depth(ga, gb, fa, K[a], K[b], T[a], T[b], shape, z_min, z_max)
             if d is None or not np.isfinite(d).any():
@@ -118,7 +117,7 @@ def stereo_pairs(images, K, T, views, evidence, cache):
             # features (sub-pixel keypoints, photometrically checked) are not, and set the scale
             r, c = _pixels(uv, shape)
             at = np.isfinite(d[r, c])
-            if at.sum() >= STEREO_SCALE_SAMPLES:
+            if at.sum() >= TUNING.stereo_scale_samples:
                 d *= np.float32(np.median(z[at] / d[r[at], c[at]]))
             out[a] = d
             if b not in out:

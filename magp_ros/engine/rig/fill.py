@@ -26,7 +26,6 @@ import numpy as np
 from magp_ros.engine.tuning import TUNING
 
 # (the tuned value is TUNING.fill_sparse_fraction; this alias stays while reconstructor.py reads it)
-SPARSE_FRACTION = TUNING.fill_sparse_fraction
 
 
 def nn_fill(depth, valid):

@@ -25,7 +25,6 @@ import numpy as np
 from magp_ros.engine.tuning import TUNING
 
 # (the tuned values are TUNING.stereo_*; this alias stays while reconstructor.py reads it)
-MAX_DEPTH_SAMPLES = TUNING.stereo_max_depth_samples
 
 
 def _rot_between_deg(a, b):

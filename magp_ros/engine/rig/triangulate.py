@@ -27,7 +27,6 @@ import numpy as np
 from magp_ros.engine.tuning import TUNING
 
 # (the tuned values are TUNING.tri_*; this alias stays while reconstructor.py reads it)
-MIN_POINTS = TUNING.tri_min_points
 
 
 def features(rgb, nfeatures=TUNING.tri_n_features, layers=TUNING.tri_sift_layers, max_side=TUNING.tri_max_side,
