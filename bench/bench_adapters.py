@@ -3,7 +3,7 @@
 
 Prints one row per operation: median and best time over --repeat runs, the time of a
 plain ``np.frombuffer(data, np.uint8).copy()`` of the same message bytes measured in
-the same process, their ratio, and the target from issue 2 where there is one.
+the same process, their ratio, and the target where there is one.
 
     .venv/bin/python bench/bench_adapters.py [--repeat 30] [--json out.json]
 """

@@ -11,7 +11,7 @@ the inputs the modules get inside a real call. OpenVINO runs bf16 on AMX cores b
 Runtime's CPU provider fp32; eager torch is timed both ways. Parts are timed alone (inputs
 captured from a call), then as they run inside the call, where the depth-prior helper thread
 uses the second core; the call itself in alternating rounds (min and median of round medians).
-The question is issue 7's: does an exported backend beat eager torch here?
+The question: does an exported backend beat eager torch here?
 """
 import argparse
 import os

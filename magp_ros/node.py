@@ -103,6 +103,7 @@ class MagpNode(Node):
         self._problem_counts = {}      # (resolved topic or camera, category) -> total
         self._last_problem = ''
         self._missing = {cam: [] for cam in p.cameras}
+        self._scale_reliable = {}
 
         self._out_qos = out_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=3,
@@ -305,6 +306,7 @@ class MagpNode(Node):
                 st.stage(name, seconds)
             st.stage('publish', publish_s)
             self._missing = result.missing
+            self._scale_reliable = result.scale_reliable
         return True
 
     def stop(self):
@@ -340,6 +342,7 @@ class MagpNode(Node):
             dt = max(now - self._tick, 1e-3)
             self._tick = now
             missing = dict(self._missing)
+            scale_reliable = dict(self._scale_reliable)
             received = dict(self._received)
             problem_counts = dict(self._problem_counts)
             last_problem = self._last_problem
@@ -372,6 +375,13 @@ class MagpNode(Node):
                 message = 'no output: waiting for a synchronised set'
         elif any(missing.get(c) for c in missing):
             message = 'publishing; some inputs missing (placeholders used)'
+        unsure = [c for c in self.params.cameras if scale_reliable.get(c) is False]
+        if st.published and unsure:
+            level = DiagnosticStatus.WARN
+            message += f'; metric scale unreliable: {", ".join(unsure)}'
+        for cam in self.params.cameras:
+            if cam in scale_reliable:
+                add(f'scale reliable {cam}', str(scale_reliable[cam]).lower())
         for topic in self._input_topics:
             add(f'input rate {name(topic)} (Hz)', f'{st.received.get(topic, 0) / dt:.2f}')
         add('output rate (Hz)', f'{st.published / dt:.2f}')

@@ -115,17 +115,19 @@ class PipelineResult(list):
 
     ``problems``: inputs treated as missing; ``timings``: seconds per stage (decode, model,
     backproject, serialise); ``missing``: camera -> list of input kinds the model did not get;
-    ``stamp_ns`` and ``num_points`` (fused cloud size).
+    ``stamp_ns`` and ``num_points`` (fused cloud size); ``scale_reliable``: camera -> whether
+    its metric scale rests on enough evidence (the Reconstructor's `scale_reliable`).
     """
 
     def __init__(self, outputs=(), *, stamp_ns=0, problems=(), timings=None, missing=None,
-                 num_points=0):
+                 num_points=0, scale_reliable=None):
         super().__init__(outputs)
         self.stamp_ns = stamp_ns
         self.problems = list(problems)
         self.timings = dict(timings or {})
         self.missing = dict(missing or {})
         self.num_points = num_points
+        self.scale_reliable = dict(scale_reliable or {})
 
 
 def default_threads():
@@ -701,5 +703,6 @@ class Pipeline:
             missing[v.cam.name] = miss
         return PipelineResult(
             outputs, stamp_ns=stamp, problems=problems, missing=missing, num_points=num_points,
+            scale_reliable={v.cam.name: bool(out['scale_reliable'][i]) for i, v in enumerate(views)},
             timings={'decode': t1 - t0, 'model': t2 - t1, 'backproject': t3 - t2,
                      'serialise': t4 - t3})

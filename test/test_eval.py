@@ -280,7 +280,7 @@ def test_magp_eval_runs_end_to_end_and_writes_json(magp_executable, ros_env, tmp
     text = md.read_text()
     assert text.strip() in proc.stdout                          # the same tables on stdout
     assert "| image, points aligned (one factor per scene) |" in text
-    for heading in ("## Depth (metric, all pixels)", "## Points", "## MSEA ablation", "## Rigs of 3 views", "## Targets (issue 3)"):
+    for heading in ("## Depth (metric, all pixels)", "## Points", "## MSEA ablation", "## Rigs of 3 views", "## Targets"):
         assert heading in text
     assert "PASS" in text or "FAIL" in text
 

@@ -1,4 +1,4 @@
-"""Metric behaviour of the shipped MAGP weights (issue 3), through the Reconstructor API:
+"""Metric behaviour of the shipped MAGP weights, through the Reconstructor API:
 scale equivariance for every input combination that carries metric evidence, given inputs
 respected, cross-view consistency in metres, and ValueErrors that name the view."""
 

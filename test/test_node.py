@@ -148,6 +148,7 @@ def test_diagnostics(rig, scene):
     for cam in CAMERAS:
         for topic in ('image_raw', 'camera_info', 'depth/image_raw'):
             assert float(values[f'input rate /{cam}/{topic} (Hz)']) > 5
+        assert values[f'scale reliable {cam}'] == 'true'      # depth given: metric
     assert int(values['sets published']) > 10
 
 

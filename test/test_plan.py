@@ -46,7 +46,7 @@ def test_stages_follow_the_case_and_the_options():
     assert "shape_prior" not in rgbd.stages and "compose" not in rgbd.stages
     bare = Plan.from_inputs([None, None], [None, None], [None, None], triangulate=False,
                             relpose=False, mono=False, points=False)
-    assert bare.stages == ("metric_unit", "network", "metres", "tokens")
+    assert bare.stages == ("metric_unit", "network", "metres", "scale_evidence", "tokens")
 
 
 @pytest.fixture(scope="module")
@@ -76,3 +76,36 @@ def test_a_bad_view_is_named_by_the_error_not_its_text(rec):
     with pytest.raises(InputError) as e:
         rec([])
     assert e.value.view is None
+
+
+def test_scale_reliable_says_which_views_rest_on_metric_evidence(rec):
+    from magp_ros.engine.tuning import TUNING
+
+    unsure = 1.0 / (1.0 - TUNING.prior_accuracy)
+    s = sample_views(4, 2, 96, 72, "tabletop")
+    rgbd = rec(list(s["rgb"]), K=list(s["K"]), depth=list(s["depth"]))
+    assert rgbd.scale_reliable.tolist() == [True, True]
+    assert [e.source for e in rgbd.scale_evidence] == ["depth", "depth"]
+    # images alone carry no scale: every view says so, and its confidence is capped
+    alone = rec(list(s["rgb"]))
+    assert not alone.scale_reliable.any()
+    assert alone.confidence.max() <= unsure * (1 + 1e-6)
+    # one depth camera beside an RGB camera without pose: only the depth view is metric
+    mixed = rec(list(s["rgb"]), K=list(s["K"]), depth=[s["depth"][0], None])
+    assert mixed.scale_reliable.tolist() == [True, False]
+
+
+def test_scale_evidence_counts_samples_and_their_reach():
+    from magp_ros.engine.plan import ScaleEvidence
+    from magp_ros.engine.tuning import TUNING
+
+    d = np.full((100, 100), np.nan, np.float32)
+    d[:10, :10] = 1.0                                  # 100 samples in one corner
+    corner = ScaleEvidence.of_samples(d, TUNING.samples_reach[1])
+    assert corner.samples == 100 and corner.reach < 0.1
+    assert not corner.supports_scale(TUNING)
+    d[::4, ::4] = 1.0                                  # spread over the whole view
+    spread = ScaleEvidence.of_samples(d, TUNING.samples_reach[1])
+    assert spread.samples >= TUNING.scale_min_samples and spread.reach == 1.0
+    assert spread.supports_scale(TUNING)
+    assert not ScaleEvidence.of_samples(np.full((8, 8), np.nan), 0.15).supports_scale(TUNING)

@@ -37,6 +37,7 @@ STAGES = {
     "compose": "sparse samples composed with the shape prior; views without samples take its shape",
     "images_only_scale": "(conditional: a second pass from images alone) the network's scale kept",
     "metres": "back to metres; given intrinsics, extrinsics and depth restored as given",
+    "scale_evidence": "per view, whether its metric scale rests on enough consistent evidence",
     "points": "world points of every pixel",
     "tokens": "geometry tokens with their metric anchors",
 }
@@ -84,11 +85,38 @@ class Plan:
             stages.append("compose")
         if "second_pass" in stages and len(posed) < 2 and len(no_depth) == v:
             stages.append("images_only_scale")
-        stages.append("metres")
+        stages += ["metres", "scale_evidence"]
         if points:
             stages.append("points")
         stages.append("tokens")
         return cls(case, tuple(stages))
+
+
+@dataclass(frozen=True)
+class ScaleEvidence:
+    """What a view's metric scale rests on. source: "depth" (given), "samples" (the rig's
+    triangulated or stereo samples) or "none"; samples: how many pixels carry it; reach: the
+    share of the image within reach of one (beyond it the scale is extrapolated)."""
+    source: str
+    samples: int
+    reach: float
+
+    @classmethod
+    def of_samples(cls, samples, reach_of_long_side):
+        """Evidence of `samples` (H,W), NaN where none."""
+        from magp_ros.engine.confidence import sample_distance
+
+        have = np.isfinite(samples)
+        if not have.any():
+            return cls("none", 0, 0.0)
+        near = sample_distance(have) <= reach_of_long_side * max(have.shape)
+        return cls("samples", int(have.sum()), float(near.mean()))
+
+    def supports_scale(self, tuning):
+        if self.source == "depth":
+            return True
+        return (self.source == "samples" and self.samples >= tuning.scale_min_samples
+                and self.reach >= tuning.scale_min_reach)
 
 
 @dataclass
@@ -106,6 +134,8 @@ class Reconstruction(Mapping):
     rig_points: dict             # view -> pixels with depth from the rig
     pose_matches: dict           # view -> matches supporting its matched pose
     given: dict                  # "K", "pose", "depth": (V,) bool, what was given
+    scale_reliable: np.ndarray = None   # (V,) bool: the view's metric scale rests on enough consistent evidence
+    scale_evidence: tuple = ()   # per view, the ScaleEvidence it was judged on
     plan: Plan | None = None
     stages: tuple = field(default_factory=tuple)   # the stages that ran
 

@@ -22,7 +22,7 @@ from magp_ros.engine.confidence import composed_confidence, filled_confidence
 from magp_ros.engine.geometry import backproject, in_unit, metric_unit, scale_intrinsics
 from magp_ros.engine.inputs import check_finite, check_inputs
 from magp_ros.engine.model import MAGP, MAGPConfig
-from magp_ros.engine.plan import Plan, Reconstruction
+from magp_ros.engine.plan import Plan, Reconstruction, ScaleEvidence
 from magp_ros.engine.rig.depth import rig_depth
 from magp_ros.engine.rig.fill import depth_prior
 from magp_ros.engine.tuning import TUNING
@@ -306,6 +306,27 @@ class Reconstructor:
                 st.net["conf"][i] = filled_confidence(st.net["conf"][i], valid)
         st.ran.append("metres")
 
+    def _stage_scale_evidence(self, st):
+        # Per view: does its metric scale rest on enough evidence? Given depth is metric; a
+        # posed view without depth has the rig's samples, enough of them reaching over enough
+        # of the image (beyond their reach the scale is extrapolated); anything else has no
+        # metric evidence of its own.
+        metric_scene = st.given["depth"].any() or st.given["pose"].sum() >= 2
+        st.evidence = []
+        for i in range(st.v):
+            if st.D_given[i] is not None:
+                st.evidence.append(ScaleEvidence("depth", int(np.isfinite(st.D_given[i]).sum()), 1.0))
+                continue
+            if not metric_scene or i not in st.rig_points:
+                st.evidence.append(ScaleEvidence("none", 0, 0.0))
+                continue
+            st.evidence.append(ScaleEvidence.of_samples(st.rig_points[i][0], self.tuning.samples_reach[1]))
+        st.reliable = np.array([e.supports_scale(self.tuning) for e in st.evidence])
+        unsure = np.float32(1.0 / (1.0 - self.tuning.prior_accuracy))   # the confidence of a shape without its scale
+        for i in np.flatnonzero(~st.reliable):
+            np.minimum(st.net["conf"][i], unsure, out=st.net["conf"][i])
+        st.ran.append("scale_evidence")
+
     def _stage_points(self, st):
         st.points = np.stack([backproject(st.depth_out[i], st.K_out[i], st.T_out[i])
                               for i in range(st.v)]).astype(np.float32, copy=False)
@@ -319,7 +340,8 @@ class Reconstructor:
             points=st.points, tokens=tokens, scale=st.net["scale"] * st.unit,
             scale_mode=st.net["scale_mode"],
             rig_points={i: int(n) for i, (_, n) in st.rig_points.items()},
-            pose_matches=st.matched, given=st.given, plan=st.plan, stages=tuple(st.ran))
+            pose_matches=st.matched, given=st.given, scale_reliable=st.reliable,
+            scale_evidence=tuple(st.evidence), plan=st.plan, stages=tuple(st.ran))
 
     def _infer(self, images, K_in, T_in, D_in, size):
         """One network pass at the model's resolution, brought back to the input resolution:
@@ -537,6 +559,8 @@ class _Work:
     second_pass: bool = False
     depth_out: np.ndarray = None
     points: np.ndarray = None
+    evidence: list = field(default_factory=list)
+    reliable: np.ndarray = None
     result: Reconstruction = None
     ran: list = field(default_factory=lambda: ["metric_unit"])
 

@@ -126,5 +126,9 @@ class Tuning:
     prior_accuracy: float = 0.062         # accuracy of a view that takes the prior's shape whole
     fill_error_factor: tuple = (3.7, 30.0)   # error-rate ratio hole / measured pixel: (sparse input, dense input with holes)
 
+    # ---------------------------------------------------------------- scale evidence
+    scale_min_samples: int = 200          # rig samples a view's metric scale needs
+    scale_min_reach: float = 0.4          # share of the image within samples_reach[1] of a sample the scale needs
+
 
 TUNING = Tuning()

@@ -65,6 +65,7 @@ class Evaluator:
         self.gt_depth = {cam: deque(maxlen=64) for cam in self.cameras}  # (stamp, msg)
         self.gt_poses = deque(maxlen=64)
         self.pending = deque()
+        self.scale_reliable = defaultdict(lambda: [0, 0])   # camera -> [sets reliable, sets]
         self.records = []
         self.unmatched = 0
         self.latest_ns = 0
@@ -91,6 +92,9 @@ class Evaluator:
     def add_result(self, input_set, result, log_ns):
         """Keep what the metrics need from a processed set (decoded from its messages)."""
         import msg_adapters
+        for cam, ok in getattr(result, 'scale_reliable', {}).items():
+            self.scale_reliable[cam][0] += int(ok)
+            self.scale_reliable[cam][1] += 1
         out = dict(result)
         views = []
         for cam in input_set.cameras:
@@ -217,6 +221,8 @@ class Evaluator:
             'points': mean(self.records, 'points'),
             'poses': _mean_poses(self.records),
             'per_camera': {c: mean(self.records, None, c) for c in self.depth_cameras},
+            # per camera, the share of processed sets whose metric scale was reliable
+            'scale_reliable': {c: ok / n for c, (ok, n) in self.scale_reliable.items() if n},
         }
 
 

@@ -1,8 +1,8 @@
 """magp_eval: measure MAGP the way the paper does, on a held-out synthetic split.
 
     magp_eval                                   # 200 scenes, 2 views, 320x240, shipped weights
-    magp_eval --n 20 --threads 1 --out runs/eval/quick.md     # JSON next to it (quick.json)
-    magp_eval --weights runs/magp/other.safetensors --json /tmp/e.json
+    magp_eval --n 20 --threads 1 --out out/eval/quick.md     # JSON next to it (quick.json)
+    magp_eval --weights out/magp/other.safetensors --json /tmp/e.json
     magp_eval --probe [probe args]              # token probe: magp_ros.training.probe (see _probe_main)
 
 Held-out split. Every seed comes from `magp_ros.training.seeds`, one disjoint range per split:
@@ -60,7 +60,7 @@ views given no camera.
 levels per channel): the renderer's images are clean, a real camera's are not.
 
 Output: markdown tables on stdout and in --out, the same figures (and per-scene records) as
-JSON in --json. Targets of issue 3 are checked and marked PASS / FAIL next to the figure.
+JSON in --json. The targets are checked and marked PASS / FAIL next to the figure.
 """
 from __future__ import annotations
 
@@ -74,8 +74,12 @@ import time
 import numpy as np
 
 from magp_ros.training import seeds
+from magp_ros.training.baselines import nn_fill, rectified_pair, sgbm_depth, stereo_baseline  # noqa: F401  (the evaluation's API)
+from magp_ros.training.eval_report import markdown  # noqa: F401
 from magp_ros.engine.geometry import backproject  # noqa: F401  (part of the evaluation's API)
-from magp_ros.engine.metrics import (depth_metrics, point_metrics, scale_error, confident_half, median_align, rotation_angle_deg, relative_pose_errors, covisible, cross_view_consistency)
+from magp_ros.engine.metrics import (confident_half, covisible, cross_view_consistency, depth_metrics,  # noqa: F401
+                                     median_align, point_metrics, relative_pose_errors, rotation_angle_deg,
+                                     scale_error)
 
 HELDOUT_SEED_BASE = seeds.TEST.start           # held-out scene i: seed HELDOUT_SEED_BASE + i
 MEDIAN_SEED_BASE = seeds.MEDIAN_BASELINE.start  # training-like scenes for the median-depth baseline
@@ -83,68 +87,6 @@ KINDS = ("tabletop", "bin", "shelf", "room")
 DEPTH_MODES = ("realistic", "sparse", "dense")
 MSEA_ALPHAS = (0.9, 1.0, 1.1, 2.0)
 RIG_INDEX_BASE = seeds.RIG_TEST.start - seeds.TEST.start   # 3-view rig scenes: held-out indices RIG_INDEX_BASE + i
-
-
-# --------------------------------------------------------------------------- baselines
-
-def nn_fill(depth):
-    """Nearest-neighbour fill of a depth map with NaN (or <= 0) holes: every pixel takes the
-    value of the nearest valid pixel. All-invalid input comes back unchanged (NaN)."""
-    from magp_ros.engine.rig.fill import nn_fill as fill_nearest
-
-    d = np.asarray(depth, np.float32)
-    valid = np.isfinite(d) & (d > 0)
-    if valid.all() or not valid.any():
-        return d.copy()
-    return fill_nearest(d, valid)[0]
-
-
-def rectified_pair(K0, K1, T0, T1, rot_tol_deg=0.05, off_tol=0.01, k_tol=1e-3):
-    """Whether views (0, 1) form a rectified stereo pair: same K, rotations equal within
-    rot_tol_deg, camera 1 offset along camera 0's x axis (y, z offsets <= off_tol * |x|).
-    Returns (ok, baseline_m, right) where right is True when view 1 is on the +x side."""
-    if np.abs(K0 - K1).max() > k_tol * max(K0[0, 0], 1.0):
-        return False, 0.0, True
-    R = T0[:3, :3].T @ T1[:3, :3]
-    if rotation_angle_deg(R) > rot_tol_deg:
-        return False, 0.0, True
-    off = T0[:3, :3].T @ (T1[:3, 3] - T0[:3, 3])                                 # in camera 0
-    b = abs(off[0])
-    if b < 1e-6 or np.hypot(off[1], off[2]) > off_tol * b:
-        return False, 0.0, True
-    return True, float(b), bool(off[0] > 0)
-
-
-def sgbm_depth(left, right, fx, baseline, min_depth=0.25, block=5):
-    """OpenCV StereoSGBM depth (H,W) metres for the left view of a rectified pair (NaN where
-    the disparity is invalid). The disparity range covers depths >= min_depth, capped at half
-    the image width."""
-    import cv2
-
-    h, w = left.shape[:2]
-    dmax = fx * baseline / min_depth
-    num = int(min(max(16, math.ceil(dmax / 16) * 16), max(16, (w // 2) // 16 * 16)))
-    gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY) if left.ndim == 3 else left
-    gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY) if right.ndim == 3 else right
-    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=block,
-                                 P1=8 * block * block, P2=32 * block * block, disp12MaxDiff=1,
-                                 uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
-                                 mode=cv2.STEREO_SGBM_MODE_SGBM)
-    disp = sgbm.compute(gl, gr).astype(np.float32) / 16.0
-    ok = disp > 0.5
-    return np.where(ok, fx * baseline / np.maximum(disp, 1e-6), np.nan).astype(np.float32)
-
-
-def stereo_baseline(rgb, K, T, min_depth=0.25):
-    """SGBM depth for view 0 of a 2-view set when it is a rectified pair, else None."""
-    ok, b, right = rectified_pair(K[0], K[1], T[0], T[1])
-    if not ok:
-        return None
-    if right:
-        return sgbm_depth(rgb[0], rgb[1], K[0][0, 0], b, min_depth)
-    # view 1 on the left: match with the images flipped so view 0 acts as the left view
-    d = sgbm_depth(rgb[0][:, ::-1].copy(), rgb[1][:, ::-1].copy(), K[0][0, 0], b, min_depth)
-    return d[:, ::-1].copy()
 
 
 def median_training_depth(n_samples=64, width=128, height=96, views=2):
@@ -158,10 +100,12 @@ def median_training_depth(n_samples=64, width=128, height=96, views=2):
 
 # --------------------------------------------------------------------------- one scene
 
-def heldout_scene(i, views=2, width=320, height=240, rgb_noise=0.0):
+def heldout_scene(i, views=2, width=320, height=240, rgb_noise=0.0, split="test"):
+    """Scene i of the test split (or of the validation split, for choosing tuned values)."""
     from magp_ros.training.synth import sample_views
 
-    return sample_views(HELDOUT_SEED_BASE + i, views, width, height, KINDS[i % len(KINDS)], rgb_noise=rgb_noise)
+    base = HELDOUT_SEED_BASE if split == "test" else seeds.VALIDATION.start
+    return sample_views(base + i, views, width, height, KINDS[i % len(KINDS)], rgb_noise=rgb_noise)
 
 
 def sensor_depths(sample, seed):
@@ -446,7 +390,7 @@ def summarise(records):
 
 
 def targets(S):
-    """Issue 3 targets -> list of dict(name, value, threshold, pass)."""
+    """The targets -> list of dict(name, value, threshold, pass)."""
     st, bl = S["settings"], S["baselines"]
     T = []
 
@@ -476,126 +420,6 @@ def targets(S):
     return T
 
 
-# --------------------------------------------------------------------------- markdown
-
-def _f(x, nd=3):
-    if x is None or (isinstance(x, float) and not np.isfinite(x)):
-        return "n/a"
-    return f"{x:.{nd}f}"
-
-
-def _row(name, m, extra=()):
-    return f"| {name} | {_f(m['abs'], 4)} | {_f(m['absrel'])} | {_f(m['d1.03'])} | {_f(m['d1.25'])} |" + \
-        "".join(f" {e} |" for e in extra)
-
-
-HDR = "| | Abs (m) | AbsRel | δ<1.03 | δ<1.25 |"
-SEP = "|---|---|---|---|---|"
-
-
-def markdown(S, meta):
-    noise = f", sensor noise std {meta['rgb_noise']:g}" if meta.get("rgb_noise") else ""
-    L = [f"# magp_eval — {meta['n']} held-out scenes, {meta['views']} views, {meta['width']}x{meta['height']}{noise}",
-         "",
-         f"Weights: `{meta['weights']}` (steps: {meta.get('steps', '?')}); seeds {HELDOUT_SEED_BASE}+i "
-         f"(training seeds < 2^31); kinds {', '.join(KINDS)} in turn; wall time {meta.get('wall_s', 0):.0f} s.",
-         "Figures: per scene over all its views' pixels, then the mean over scenes.", ""]
-    st, bl = S["settings"], S["baselines"]
-    L += ["## Depth (metric, all pixels)", "", HDR, SEP]
-    for n, s in st.items():
-        L.append(_row(n, s["depth"]))
-    L.append(_row(f"baseline: median training depth ({meta['median_depth']:.3f} m const)", bl["median training depth"]["depth"]))
-    for m in DEPTH_MODES:
-        L.append(_row(f"baseline: NN fill ({m})", bl[f"NN fill ({m})"]["depth"]))
-    L += ["", "## Points (world frame; AbsRel and δ from |P - P*| / gt distance to the camera)", "", HDR, SEP]
-    for n, s in st.items():
-        L.append(_row(n, s["points"]))
-    L += ["", "## Depth input: unobserved pixels (where the given depth is missing)", "",
-          "| | observed | Abs (m) | AbsRel | δ<1.03 | δ<1.25 | NN fill Abs (m) | NN fill δ<1.25 |", "|---|---|---|---|---|---|---|---|"]
-    for n, s in st.items():
-        if "depth_unobserved" in s and s["observed_frac"] < 1:
-            mode = n.split("(")[1].rstrip(")")
-            nb = bl[f"NN fill ({mode})"]["depth_unobserved"]
-            m = s["depth_unobserved"]
-            L.append(f"| {n} | {100 * s['observed_frac']:.1f}% | {_f(m['abs'], 4)} | {_f(m['absrel'])} | {_f(m['d1.03'])} | "
-                     f"{_f(m['d1.25'])} | {_f(nb['abs'], 4)} | {_f(nb['d1.25'])} |")
-    given = [f"{n}: {_f(s['given_d1.03_min'])}" for n, s in st.items() if "given_d1.03_min" in s]
-    L += ["", "Where depth was given, the output agrees with it (δ<1.03 vs the input; lowest scene): " + "; ".join(given) + "."]
-    im = st["image"]
-    L += ["", "## Image only, per-image median alignment", "", HDR, SEP,
-          _row("MAGP depth, aligned", im["depth_aligned"]), _row("MAGP points, aligned (one factor per scene)", im["points_aligned"]),
-          _row("baseline: median depth, aligned (= per-image gt median)", bl["median depth, aligned"]["depth"]),
-          "", "## Scale (image+camera)", "",
-          f"median over scenes of |median(pred/gt) - 1|: {_f(100 * st['image+camera']['scale_err_median'], 1)}%; "
-          f"median per-pixel |pred/gt - 1|: {_f(100 * st['image+camera']['pix_rel_median'], 1)}%", ""]
-    L += ["## Confidence: depth δ<1.25 of all pixels and of the more confident half", "",
-          "(each scene's pixels at or above its median published confidence: what a threshold keeps)", "",
-          "| | all pixels | confident half | AbsRel: all | AbsRel: confident half |", "|---|---|---|---|---|"]
-    for n, s in st.items():
-        c = s["depth_confident"]
-        L.append(f"| {n} | {_f(s['depth']['d1.25'])} | {_f(c['d1.25'])} | {_f(s['depth']['absrel'])} | {_f(c['absrel'])} |")
-    c = im["depth_aligned_confident"]
-    L += [f"| image, median aligned | {_f(im['depth_aligned']['d1.25'])} | {_f(c['d1.25'])} | "
-          f"{_f(im['depth_aligned']['absrel'])} | {_f(c['absrel'])} |", ""]
-    L += ["## Cameras predicted (views without camera input; relative pose view 0 -> j vs gt)", "",
-          "| | rot err median (deg) | rot err mean (deg) | ≤5° | non-stereo rigs: rot err median (deg) | identity-rotation baseline median (deg) "
-          "| trans err median (m) | trans dir err median (deg) | focal err median |",
-          "|---|---|---|---|---|---|---|---|---|"]
-    for n, s in st.items():
-        if "rot_err_deg_median" in s:
-            L.append(f"| {n} | {_f(s['rot_err_deg_median'], 2)} | {_f(s['rot_err_deg_mean'], 2)} | {_f(100 * s['rot_err_frac_le5'], 0)}% | "
-                     f"{_f(s['rot_err_deg_median_non_stereo'], 2)} | {_f(s['rot_identity_deg_median'], 2)} | {_f(s['trans_err_m_median'], 3)} | {_f(s['trans_dir_err_deg_median'], 1)} | {_f(100 * s['focal_err_median'], 1)}% |")
-    L += ["", "## Cross-view consistency (median |P_0 - P_j| over gt-covisible pixel pairs, m)", "",
-          f"gt floor from nearest-pixel pairing: {_f(S['consistency_floor_m_median'], 4)} m", "",
-          "| | all pairs: median over scenes (m) | pairs with an end lacking input depth (m) |", "|---|---|---|"]
-    for n, s in st.items():
-        L.append(f"| {n} | {_f(s['consistency_m_median'], 4)} | {_f(s['consistency_holes_m_median'], 4)} |")
-        if "consistency_aligned_m_median" in s:
-            L.append(f"| {n}, points aligned (one factor per scene) | {_f(s['consistency_aligned_m_median'], 4)} | n/a |")
-    sg = bl.get("SGBM")
-    L += ["", "## Stereo subset (rectified pairs; view 0)", ""]
-    if sg:
-        L += [f"{sg['scenes']} scenes; SGBM valid on {100 * sg['valid_frac']:.1f}% of pixels (invalid NN-filled for 'all').", "",
-              HDR, SEP, _row("MAGP image+camera, all pixels", sg["magp"]), _row("SGBM (NN-filled), all pixels", sg["depth"]),
-              _row("MAGP image+camera, SGBM-valid pixels", sg["magp_valid"]), _row("SGBM, valid pixels", sg["depth_valid"])]
-    else:
-        L.append("no rectified stereo pair in this split")
-    if S["msea"]["t"]:
-        L += ["", f"## MSEA ablation (inputs and ground truth scaled by α; first {S['msea']['scenes']} scenes)", "",
-              "| scaled | α | depth Abs (m) | Abs/α | AbsRel | δ<1.03 | δ<1.25 | points AbsRel | points δ<1.25 | max dev from α·out(1) |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
-        for key, label in (("t", "t (image+camera)"), ("D", "D (image+depth realistic)")):
-            for a in MSEA_ALPHAS:
-                s = S["msea"][key][str(a)]
-                d, p = s["depth"], s["points"]
-                L.append(f"| {label} | {a} | {_f(d['abs'], 4)} | {_f(d['abs'] / a, 4)} | {_f(d['absrel'], 4)} | {_f(d['d1.03'], 4)} | "
-                         f"{_f(d['d1.25'], 4)} | {_f(p['absrel'], 4)} | {_f(p['d1.25'], 4)} | {s['equiv_dev_max']:.1e} |")
-    if S["per_kind"]:
-        names = list(st)
-        L += ["", "## δ<1.25 of depth per scene kind", "", "| kind | scenes | " + " | ".join(names) + " |",
-              "|---|---|" + "---|" * len(names)]
-        for kind, s in S["per_kind"].items():
-            L.append(f"| {kind} | {s['scenes']} | " + " | ".join(_f(s[n]) for n in names) + " |")
-    rigs = S.get("rigs")
-    if rigs:
-        n = next(iter(rigs.values()))["scenes"]
-        L += ["", f"## Rigs of 3 views, partly given inputs ({n} scenes, held-out indices {RIG_INDEX_BASE}+i; depth camera 'realistic')", "",
-              "| | views given no depth: Abs (m) | AbsRel | δ<1.03 | δ<1.25 | views given no camera: δ<1.25 | rot err median (deg) | ≤5° |",
-              "|---|---|---|---|---|---|---|---|"]
-        for name, s in rigs.items():
-            m = s["depth_no_input"]
-            if "rot_err_deg_median" in s:
-                extra = (_f(s["depth_unposed"]["d1.25"]), _f(s["rot_err_deg_median"], 2), f"{_f(100 * s['rot_err_frac_le5'], 0)}%")
-            else:
-                extra = ("n/a (all posed)", "n/a", "n/a")
-            L.append(_row(name, m, extra))
-    L += ["", "## Targets (issue 3)", "", "| target | value | threshold | result |", "|---|---|---|---|"]
-    for t in S["targets"]:
-        note = f" ({t['note']})" if t["note"] else ""
-        L.append(f"| {t['target']}{note} | {_f(t['value'], 4)} | {t['op']} {_f(t['threshold'], 4)} | {'PASS' if t['pass'] else 'FAIL'} |")
-    return "\n".join(L) + "\n"
-
-
 # --------------------------------------------------------------------------- CLI
 
 def _jsonable(x):
@@ -620,26 +444,33 @@ def run(args):
     med = median_training_depth(args.median_samples, views=args.views)
     records = []
     for i in range(args.n):
-        sample = heldout_scene(i, args.views, args.width, args.height, args.rgb_noise)
+        sample = heldout_scene(i, args.views, args.width, args.height, args.rgb_noise, args.split)
         records.append(evaluate_scene(rec, i, sample, med, msea=i < args.msea_n))
         if not args.quiet and ((i + 1) % 10 == 0 or i + 1 == args.n):
             print(f"[magp_eval] {i + 1}/{args.n} scenes, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
     rig_records = []
     for i in range(args.rig_n):
-        rig_records.append(evaluate_rig_scene(rec, i, heldout_scene(RIG_INDEX_BASE + i, 3, args.width, args.height, args.rgb_noise)))
+        rig_records.append(evaluate_rig_scene(rec, i, heldout_scene(RIG_INDEX_BASE + i, 3, args.width, args.height, args.rgb_noise, args.split)))
         if not args.quiet and ((i + 1) % 10 == 0 or i + 1 == args.rig_n):
             print(f"[magp_eval] rigs {i + 1}/{args.rig_n} scenes, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
     S = summarise(records)
     if rig_records:
         S["rigs"] = summarise_rigs(rig_records)
+    family_records = {}
+    if args.families:
+        from magp_ros.training import families
+
+        log = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+        family_records = families.run(rec, args.families, args.split, log)
+        S["families"] = families.summarise(family_records)
     meta = {"n": args.n, "views": args.views, "width": args.width, "height": args.height, "rgb_noise": args.rgb_noise,
             "weights": args.weights or "shipped (magp_ros/weights/magp.safetensors)",
             "steps": rec.meta.get("steps", "?"), "median_depth": med, "median_samples": args.median_samples,
             "heldout_seed_base": HELDOUT_SEED_BASE, "median_seed_base": MEDIAN_SEED_BASE,
             "model_input": list(rec.model_size(args.width / args.height)), "msea_scenes": min(args.msea_n, args.n),
             "rig_scenes": args.rig_n, "rig_index_base": RIG_INDEX_BASE,
-            "wall_s": time.time() - t0}
-    return S, meta, records, rig_records
+            "split": args.split, "families": args.families, "wall_s": time.time() - t0}
+    return S, meta, records, rig_records, family_records
 
 
 def _probe_main(argv):
@@ -673,7 +504,12 @@ def main(argv=None):
                     help="run the MSEA ablation (6 extra forwards per scene) on the first this many scenes (default 50; 0: skip)")
     ap.add_argument("--rig-n", type=int, default=40,
                     help="3-view scenes for the partly given rigs (3 Reconstructor calls each; default 40; 0: skip)")
-    ap.add_argument("--out", default="runs/eval/magp_eval.md", help="markdown report (default runs/eval/magp_eval.md)")
+    ap.add_argument("--families", type=int, default=24,
+                    help="scenes per family for the in-family / out-of-family / real table (default 24; 0: skip)")
+    ap.add_argument("--split", choices=("test", "validation"), default="test",
+                    help="in-family scenes: the held-out test split (default) or the validation split, "
+                         "the one to choose tuned values on")
+    ap.add_argument("--out", default="out/eval/magp_eval.md", help="markdown report (default out/eval/magp_eval.md)")
     ap.add_argument("--json", help="JSON report (default: --out with .json)")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     args = ap.parse_args(argv)
@@ -685,17 +521,27 @@ def main(argv=None):
         ap.error("--views must be 1..8")
     if not 0 <= args.rgb_noise < 255:
         ap.error("--rgb-noise must be in [0, 255)")
-    S, meta, records, rig_records = run(args)
+    if args.families < 0:
+        ap.error("--families must be >= 0")
+    S, meta, records, rig_records, family_records = run(args)
     md = markdown(S, meta)
+    if "families" in S:
+        from magp_ros.training.families import markdown as families_markdown
+
+        md += "\n\n" + families_markdown(S["families"]) + "\n"
     print(md)
     json_path = args.json or os.path.splitext(args.out)[0] + ".json"
     for p in (args.out, json_path):
         if os.path.dirname(p):
             os.makedirs(os.path.dirname(p), exist_ok=True)
-    with open(args.out, "w") as f:
-        f.write(md)
-    with open(json_path, "w") as f:
-        json.dump(_jsonable({"meta": meta, "summary": S, "scenes": records, "rig_scenes": rig_records}), f, indent=1)
+    # written whole or not at all: an interrupted run leaves no report that looks complete
+    for path, write in ((args.out, lambda f: f.write(md)),
+                        (json_path, lambda f: json.dump(_jsonable({"meta": meta, "summary": S, "scenes": records,
+                                                                   "rig_scenes": rig_records,
+                                                                   "family_scenes": family_records}), f, indent=1))):
+        with open(path + ".incomplete", "w") as f:
+            write(f)
+        os.replace(path + ".incomplete", path)
     print(f"wrote {args.out} and {json_path}", file=sys.stderr)
     return 0
 

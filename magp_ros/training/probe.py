@@ -22,7 +22,7 @@ Test questions are fixed per scene (objects drawn by the seed, clicked at their 
 pixel). Training draws a random object pair and random interior clicks per step, and a random
 rigid change of world frame (rotation about z, shift), so the head has to read positions from
 the tokens rather than memorise where tables are. Tokens and masks are cached under
-runs/probe/ keyed by the weights' hash, so reruns only retrain the heads.
+out/probe/ keyed by the weights' hash, so reruns only retrain the heads.
 """
 from __future__ import annotations
 

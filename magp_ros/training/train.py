@@ -1,7 +1,7 @@
 """magp_train: train MAGP from scratch on synthetic metric scenes.
 
-    magp_train --config magp_ros/weights/train_config.yaml --out runs/magp --budget-min 60
-    magp_train ... --resume runs/magp/last.pt      # continue a run (weights, optimiser, step)
+    magp_train --config magp_ros/weights/train_config.yaml --out out/magp --budget-min 60
+    magp_train ... --resume out/magp/last.pt      # continue a run (weights, optimiser, step)
     magp_train ... --init magp_ros/weights/magp.safetensors   # start from shipped weights
     magp_train --config magp_ros/weights/train_gpu.yaml --device cuda ...   # on a GPU
 
@@ -345,7 +345,7 @@ def train(cfg: TrainConfig, out_dir, budget_min=None, resume=None, init=None, ex
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="magp_train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", help="training YAML (TrainConfig fields)")
-    ap.add_argument("--out", default="runs/magp", help="run folder: log.jsonl, last.pt")
+    ap.add_argument("--out", default="out/magp", help="run folder: log.jsonl, last.pt")
     ap.add_argument("--budget-min", type=float, help="stop after this many minutes of wall time")
     ap.add_argument("--steps", type=int, help="override total steps (cosine schedule length)")
     ap.add_argument("--stop-step", type=int, help="stop at this step (the schedule still spans --steps)")

@@ -1,6 +1,6 @@
 """magp_train_mono: train the monocular shape prior (`magp_ros.engine.mono`) on synthetic scenes.
 
-    magp_train_mono --out runs/mono --export magp_ros/weights/mono.safetensors
+    magp_train_mono --out out/mono --export magp_ros/weights/mono.safetensors
 
 Each step's batch is fixed by the step number (scenes TRAIN_SEED0 + step * scenes_per_step + k,
 both views of each, flipped and given sensor noise by the seed), so a resumed run sees what an uninterrupted one
@@ -108,7 +108,7 @@ def train(out_dir, steps, scenes_per_step, lr, cfg, export=None, resume=None, ev
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="runs/mono", help="run folder: log.jsonl, last.pt")
+    ap.add_argument("--out", default="out/mono", help="run folder: log.jsonl, last.pt")
     ap.add_argument("--steps", type=int, default=3600, help="schedule length (cosine learning rate)")
     ap.add_argument("--scenes", type=int, default=8, help="scenes per step (2 views each)")
     ap.add_argument("--lr", type=float, default=2e-3)

@@ -1,5 +1,4 @@
-# Phase 3: from the phase-2 weights (--init), after the model changes of session 2:
-# the depth prior is the fill of magp_ros.engine.rig.fill (linear inverse-depth for sparse input), the
+# Phase 3: from the phase-2 weights (--init). In this phase's model the depth prior is the fill of magp_ros.engine.rig.fill (linear inverse-depth for sparse input), the
 # plane sweep warps images (box ZNCC), and views without depth take the triangulated scale.
 # The DPT head's last layer restarts from "no correction" because its prior changed.
 seed: 3
