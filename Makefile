@@ -31,8 +31,10 @@ all: test
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 
-$(REQS_STAMP): requirements.txt | $(PY)
-	$(LOCKED) $(PY) -m pip install -r requirements.txt
+# requirements-fleet.txt (Ray, for magp_replay --ray) is optional at run time, but the tests
+# of the fleet replay need it, so the venv the tests run in has it.
+$(REQS_STAMP): requirements.txt requirements-fleet.txt | $(PY)
+	$(LOCKED) $(PY) -m pip install -r requirements.txt -r requirements-fleet.txt
 	touch $@
 
 # Quick (a few seconds), so always redone: the prefix never lags the source.
