@@ -5,6 +5,7 @@ import pathlib
 import sys
 
 
+from magp_ros.replay import fleet
 from magp_ros.replay.play import play
 from magp_ros.replay.run import replay
 
@@ -20,8 +21,12 @@ def build_parser():
                     'play it into a live ROS graph (--play).',
         epilog='Exit status: 0 done, 1 damaged input, nothing processed or a worker died, 2 bad '
                'arguments / refused / a model that does not load, 130 interrupted.')
-    ap.add_argument('input', help='rosbag2 directory, .mcap, .db3 or ROS 1 .bag')
-    ap.add_argument('-o', '--output', help='output rosbag2 directory (mcap)')
+    ap.add_argument('input', help='rosbag2 directory, .mcap, .db3 or ROS 1 .bag, or a folder '
+                    'of them (a fleet run, doc/fleet.md)')
+    ap.add_argument('more_inputs', nargs='*', metavar='MORE',
+                    help='more bags (or folders of them): a fleet run')
+    ap.add_argument('-o', '--output', help='output rosbag2 directory (mcap); for several bags '
+                    'a folder: a bag and eval JSON per input, and fleet_summary.json/.md')
     ap.add_argument('--params-file', help='magp_node params file (default: INPUT.yaml next to '
                     'the bag if there is one, else the node defaults)')
     ap.add_argument('-p', '--param', action='append', metavar='NAME=VALUE',
@@ -54,13 +59,17 @@ def build_parser():
                    help='wait SEC seconds after creating the publishers before playing')
     g.add_argument('--topics', nargs='+', metavar='TOPIC',
                    help='topics to play (default: all but ground truth)')
+    fleet.add_arguments(ap)
     return ap
 
 
 def main(argv=None):
     ap = build_parser()
     args = ap.parse_args(argv)
+    many = fleet.is_fleet(args)
     if args.play:
+        if many:
+            ap.error('--play takes one bag')
         if not args.rate > 0 or args.delay < 0:
             ap.error('--rate must be > 0 and --delay >= 0')
         return play(args)
@@ -72,6 +81,8 @@ def main(argv=None):
         ap.error('--jobs must be >= 0 (0: automatic)')
     if args.start < 0 or (args.duration is not None and args.duration <= 0):
         ap.error('--start must be >= 0 and --duration > 0')
+    if many:
+        return fleet.main(ap, args)
     inp = pathlib.Path(args.input).resolve()
     outp = pathlib.Path(args.output).resolve()
     if outp == inp or inp in outp.parents or outp in inp.parents:

@@ -72,6 +72,8 @@ def replay(args):
 
     t_start = time.perf_counter()
     stats = {'sets_found': 0, 'sets_processed': 0, 'sets_skipped': 0}
+    # called with the number of sets processed so far after each one (the fleet's progress)
+    on_set = getattr(args, 'on_set', None)
     try:
         bag = BagInput(args.input)
     except InputError as exc:
@@ -243,6 +245,8 @@ def replay(args):
                     preview.offer(stats['sets_processed'] - 1, s, result)
                 if bar is not None:
                     bar.update(1)
+                if on_set is not None:
+                    on_set(stats['sets_processed'])
 
             def drain():
                 while inflight:
