@@ -61,9 +61,13 @@ def is_bag(p):
 
 
 def is_bag_folder(p):
-    """A directory that is not a bag itself but holds bags (directories or files)."""
+    """A directory without metadata.yaml that holds bag directories, or several bag files
+    (one .mcap or .db3 file alone makes a bag, as it does for a single-bag run)."""
     p = pathlib.Path(p)
-    return p.is_dir() and not is_bag(p) and any(is_bag(c) for c in p.iterdir())
+    if not p.is_dir() or (p / 'metadata.yaml').is_file():
+        return False
+    return any(c.is_dir() and is_bag(c) for c in p.iterdir()) or \
+        sum(is_bag(c) for c in p.iterdir() if not c.is_dir()) > 1
 
 
 def bag_name(p):
@@ -135,6 +139,10 @@ def run_bag(args, bag, output, jobs, threads=0, overwrite=False, on_set=None):
     else:
         problem = error or next((ln.split('magp_replay: ', 1)[1] for ln in log
                                  if ln.startswith('magp_replay: ')), '')
+    damage = stats.get('damage') or [ln.split('damaged: ', 1)[1] for ln in log
+                                      if ln.startswith('  damaged: ')]
+    if state == 'failed' and damage and not error:
+        problem = f'{problem}; damaged input: {damage[0]}'
     ev = stats.get('eval')
     return {
         'bag': bag_name(bag), 'input': str(bag), 'output': str(output) if done else None,
@@ -142,7 +150,7 @@ def run_bag(args, bag, output, jobs, threads=0, overwrite=False, on_set=None):
         'sets': stats.get('sets_processed', 0), 'sets_found': stats.get('sets_found', 0),
         'sets_skipped': stats.get('sets_skipped', 0),
         'sets_per_s': round(stats.get('sets_per_s', 0.0), 3),
-        'wall_s': round(time.perf_counter() - t0, 2), 'damage': stats.get('damage', []),
+        'wall_s': round(time.perf_counter() - t0, 2), 'damage': damage,
         'metrics': None if not ev else {k: ev.get(k) for k in
                                         ('sets_evaluated', 'depth', 'points')},
         'eval_json': str(output.parent / (output.name + '.eval.json')) if ev else None,
@@ -322,12 +330,12 @@ def check_args(ap, args):
         ap.error('--ray-cpus is for a local Ray instance; a cluster has its own')
 
 
-def _import_ray():
+def _import_ray(ap):
     try:
         import ray
     except ImportError as exc:
-        raise SystemExit(f'magp_replay: --ray needs Ray, an optional dependency ({exc}): '
-                         f'pip install -r {FLEET_REQS}') from None
+        ap.error(f'--ray needs Ray, an optional dependency that is not installed ({exc}): '
+                 f'pip install -r {FLEET_REQS}')
     return ray
 
 
@@ -346,7 +354,7 @@ def main(ap, args):
     for b in bags:
         if out_dir == b or b in out_dir.parents or out_dir in b.parents:
             ap.error(f'output {args.output} would overlap the input {b}')
-    ray = _import_ray() if args.ray is not None else None
+    ray = _import_ray(ap) if args.ray is not None else None
     if out_dir.exists() and not out_dir.is_dir():
         warn(f'magp_replay: {out_dir} exists and is not a folder')
         return EXIT_USAGE
