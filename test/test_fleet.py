@@ -165,7 +165,7 @@ def test_a_rerun_skips_complete_outputs_and_overwrite_redoes_them(ray_run, singl
     (out / f'{KILLED}.eval.json').unlink()
     (out / f'{KILLED}.incomplete').mkdir()
     (out / f'{KILLED}.incomplete' / 'INCOMPLETE').write_text('killed\n')
-    before = {n: (out / n / f'{n}_0.mcap').stat().st_ino for n in SAMPLES if n != KILLED}
+    before = {n: (out / n / f'{n}.mcap').stat().st_ino for n in SAMPLES if n != KILLED}
 
     status, stdout = _main(fleet_in, '-o', out, *FAST)         # locally, one bag at a time
     assert status == 1
@@ -177,7 +177,7 @@ def test_a_rerun_skips_complete_outputs_and_overwrite_redoes_them(ray_run, singl
         assert entries[name]['sets'] == SETS          # the earlier run's figures are kept
     assert entries['cut']['earlier_status'] == 'damaged'
     assert entries['junk']['status'] == 'failed'      # no output: tried again
-    assert {n: (out / n / f'{n}_0.mcap').stat().st_ino for n in before} == before
+    assert {n: (out / n / f'{n}.mcap').stat().st_ino for n in before} == before
     assert not list(out.glob('*.incomplete'))
     _assert_same_as_single(out, KILLED, singles)
 
@@ -187,7 +187,7 @@ def test_a_rerun_skips_complete_outputs_and_overwrite_redoes_them(ray_run, singl
     assert [entries[n]['status'] for n in READABLE] == ['ok', 'ok', 'ok', 'damaged']
     for name in READABLE:
         _assert_same_as_single(out, name, singles)
-    assert all((out / n / f'{n}_0.mcap').stat().st_ino != before[n] for n in before)
+    assert all((out / n / f'{n}.mcap').stat().st_ino != before[n] for n in before)
 
 
 def test_without_ray_a_single_bag_replays_and_ray_asks_for_it(tmp_path):
