@@ -41,6 +41,7 @@ SUITE = [
     ("adapters", "msg_adapters conversions vs plain numpy copies"),
     ("node", "magp_node end to end over DDS: rate, latency per stage"),
     ("replay", "magp_replay: sets/s on the sample bag"),
+    ("fleet", "magp_replay on several bags: --jobs 1 and 2 against Ray with 2 CPUs"),
     ("synth", "synthetic data generator throughput"),
     ("policy", "policy token consumer"),
     ("dds", "Fast DDS: 5 MB messages between two processes, default vs shared-memory profile"),
