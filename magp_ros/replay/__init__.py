@@ -4,6 +4,10 @@
                 [--start SEC] [--duration SEC] [--max-sets N] [--include-inputs] [--eval]
                 [--preview PNG] [--overwrite] [--jobs N] [-p NAME=VALUE ...]
     magp_replay --play INPUT [--rate R] [--loop] [--clock] [--topics T ...]
+    magp_replay INPUT INPUT ... -o OUTDIR [--ray [ADDRESS]] [...]   (or a folder of bags)
+
+Several inputs, a folder of bags or --ray make a fleet run (`magp_ros.replay.fleet`,
+doc/fleet.md): each bag replayed as a single run would, into OUTDIR/<name>.
 
 INPUT is a rosbag2 directory (sqlite3 or mcap), a single .db3 / .mcap file, or a ROS 1 .bag
 (read with rosbags; opened read-only). Messages go through the very code the live node runs
