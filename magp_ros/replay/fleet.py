@@ -431,14 +431,17 @@ def main(ap, args):
 def _run_local(args, todo, out_dir, progress, record):
     """Today's replay, bag after bag (--jobs: its worker pool within each bag). True if
     interrupted."""
-    for b, n in todo:
-        out = out_dir / n
-        e = run_bag(args, b, out, args.jobs, overwrite=out.exists(),
-                    on_set=lambda k: progress.running(k))
-        record(e)
-        progress.finished(e)
-        if e['status'] == 'interrupted':
-            return True
+    try:
+        for b, n in todo:
+            out = out_dir / n
+            e = run_bag(args, b, out, args.jobs, overwrite=out.exists(),
+                        on_set=lambda k: progress.running(k))
+            record(e)
+            progress.finished(e)
+            if e['status'] == 'interrupted':
+                return True
+    except KeyboardInterrupt:     # between two bags (within one, the replay handles it)
+        return True
     return False
 
 
@@ -486,7 +489,7 @@ def _run_ray(ray, args, todo, out_dir, progress, record):
                 sets.pop(n, None)
                 record(e)
                 progress.finished(e)
-            running = {n for _, (_, n) in ((r, refs[r]) for r in pending)}
+            running = {refs[r][1] for r in pending}
             progress.running(sum(v for k, v in sets.items() if k in running))
     except KeyboardInterrupt:
         for ref in pending:
