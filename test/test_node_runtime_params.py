@@ -12,7 +12,7 @@ from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
-from magp_ros.synth import sample_views
+from magp_ros.training.synth import sample_views
 from test_node_rig import NodeProcess, Rig, write_params
 
 CAMERAS = ['head', 'wrist']

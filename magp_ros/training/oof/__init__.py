@@ -1,5 +1,5 @@
 """Out-of-family (OOF) evaluation scenes: a scene generator written independently of
-magp_ros.synth, with its own layouts (corridor, cluttered floor, kitchen counters, street
+magp_ros.training.synth, with its own layouts (corridor, cluttered floor, kitchen counters, street
 facades), materials, lighting, renderer, rigs and sensor effects. Never train or tune on it.
 
     from magp_ros.training.oof import generate, scenes
