@@ -247,7 +247,8 @@ def test_heldout_scenes_with_sensor_noise_are_the_same_scenes_with_noise():
 def test_magp_eval_runs_end_to_end_and_writes_json(magp_executable, ros_env, tmp_path):
     md = tmp_path / "report.md"
     proc = subprocess.run([magp_executable("magp_eval"), "--n", "2", "--threads", "1", "--median-samples", "2", "--msea-n", "1",
-                           "--rig-n", "1", "--out", str(md)], env=ros_env, capture_output=True, text=True, timeout=240)
+                           "--rig-n", "1", "--families", "1", "--out", str(md)], env=ros_env, capture_output=True,
+                          text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads((tmp_path / "report.json").read_text())
     S = report["summary"]
@@ -280,7 +281,15 @@ def test_magp_eval_runs_end_to_end_and_writes_json(magp_executable, ros_env, tmp
     text = md.read_text()
     assert text.strip() in proc.stdout                          # the same tables on stdout
     assert "| image, points aligned (one factor per scene) |" in text
-    for heading in ("## Depth (metric, all pixels)", "## Points", "## MSEA ablation", "## Rigs of 3 views", "## Targets"):
+    for heading in ("## Depth (metric, all pixels)", "## Points", "## MSEA ablation", "## Rigs of 3 views", "## Targets",
+                    "## In-family, out-of-family and real"):
         assert heading in text
+    # the families table: one in-family and one out-of-family scene, each view judged
+    fam = S["families"]
+    assert fam["in-family"]["scenes"] == 1 and fam["out-of-family"]["scenes"] == 1
+    for f in ("in-family", "out-of-family"):
+        assert fam[f]["views"] == 2 and 0 <= fam[f]["d1.25"] <= 1
+        assert all(v["reliable"] in (True, False) for r in report["family_scenes"][f] for v in r["views"])
+    assert not (tmp_path / "report.md.incomplete").exists()
     assert "PASS" in text or "FAIL" in text
 
