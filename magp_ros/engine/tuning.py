@@ -49,6 +49,7 @@ class Tuning:
     stereo_max_forward: float = 0.3       # share of the baseline allowed along the viewing direction
     stereo_min_depth_baselines: float = 2.0   # baselines: nearest depth searched when no samples bound it
     stereo_max_depth_samples: float = 2.0     # x farthest sample: disparities for deeper depths are dropped
+    stereo_max_side: int = 640           # px: stereo pairs are matched on the image downscaled to this long side
     stereo_block: int = 5                 # px: SGBM block size
     stereo_p1: int = 8                    # SGBM P1 per block pixel (small disparity change penalty)
     stereo_p2: int = 32                   # SGBM P2 per block pixel (large disparity change penalty)

@@ -102,7 +102,7 @@ def stereo_pairs(images, K, T, views, evidence, cache):
                 continue
             for k in (a, b):
                 if k not in greys:
-                    greys[k] = tri.grey_image(images[k], denoise=False)
+                    greys[k] = tri.grey_image(images[k], max_side=TUNING.stereo_max_side, denoise=False)
             (ga, fa), (gb, _) = greys[a], greys[b]
             uv, z = evidence.get(a, (np.zeros((0, 2)), np.zeros(0)))
             z_min = z_max = None
