@@ -44,7 +44,7 @@ RIG = os.path.join(ROOT, 'test', 'test_node_rig.py')
 CAMERAS = ['cam0', 'cam1']
 SEED, KIND = 1, 'tabletop'
 RSS_GROWTH_LIMIT = 0.05
-# The node's queues are bounded by construction (magp_ros.pipeline.InputAssembler):
+# The node's queues are bounded by construction (magp_ros.assembler.InputAssembler):
 QUEUE_BOUNDS = {'sync': 10, 'held': 1, 'worker': Params().queue_depth,
                 'cached': 30 * 2 * len(CAMERAS)}
 

@@ -35,8 +35,8 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 
 import msg_adapters
 from magp_ros.params import NODE_NAME, RUNTIME_PARAMS, declare_parameters
-from magp_ros.pipeline import InputAssembler, Pipeline, Problem, SetQueue, SkippedSet, \
-    make_reconstructor, output_topics
+from magp_ros.assembler import InputAssembler, Problem, SetQueue, SkippedSet
+from magp_ros.pipeline import Pipeline, make_reconstructor, output_topics
 
 __all__ = ['MagpNode', 'main']
 

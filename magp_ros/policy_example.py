@@ -21,7 +21,7 @@ import torch
 
 import msg_adapters
 from magp_ros.policy import TokenSubscriber
-from magp_ros.training.probe import load_head, token_grid
+from magp_ros.probe_head import load_head, token_grid
 
 
 class PolicyExample(Node):

@@ -13,7 +13,8 @@ import pytest
 
 import msg_adapters as ma
 from magp_ros.params import Params
-from magp_ros.pipeline import InputAssembler, Pipeline, SetQueue, SkippedSet, output_topics
+from magp_ros.assembler import InputAssembler, SetQueue, SkippedSet
+from magp_ros.pipeline import Pipeline, output_topics
 from magp_ros.training.synth import sample_views
 
 W, H = 160, 120

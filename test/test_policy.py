@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from magp_ros.policy import METRIC_CHANNELS, MetricGrounding
-from magp_ros.training.probe import ProbeHead, fourier_uv, load_head, save_head, token_grid
+from magp_ros.probe_head import ProbeHead, fourier_uv, load_head, save_head, token_grid
 
 torch.set_num_threads(1)
 
@@ -244,7 +244,7 @@ def test_mask_reference_measures_the_masked_anchors_extents():
 def test_principal_extents_are_rigid_invariant():
     """The head's size cue: a 30 x 10 cm rectangle of points, uniformly weighted, has
     extents L / sqrt(12) along its axes, in any frame; weights restrict it to a part."""
-    from magp_ros.training.probe import principal_extents
+    from magp_ros.probe_head import principal_extents
 
     u, v = torch.meshgrid(torch.linspace(0, 0.3, 31), torch.linspace(0, 0.1, 11), indexing='ij')
     pts = torch.stack([u.flatten(), v.flatten(), torch.zeros(u.numel())], -1)[None].double()

@@ -294,7 +294,7 @@ def test_ros1_bag_with_workers_writes_the_same_bag(tmp_path, capsys):
         status, _, err = run(capsys, bag, '-o', tmp_path / f'out{jobs}', '--jobs', jobs)
         assert status == 0, err
         runs[jobs] = _raw_messages(tmp_path / f'out{jobs}')
-    assert len(runs[1]) == 4 * 7 and runs[2] == runs[1]
+    assert len(runs[1]) == 4 * 9 and runs[2] == runs[1]    # 4 sets: cloud, poses, tokens, 2 x (depth, confidence, info)
 
 
 # -- eval ---------------------------------------------------------------------------------------
@@ -308,7 +308,7 @@ class _FakeBag:
 def _eval_case(scale, posed):
     """Evaluator fed with gt depth and gt poses and a prediction `scale` x the truth."""
     import msg_adapters
-    from magp_ros.pipeline import CameraInput, InputSet
+    from magp_ros.assembler import CameraInput, InputSet
     ts = replay.bag_input._jazzy()
     T = ts.types
     rng = np.random.default_rng(0)

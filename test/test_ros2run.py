@@ -15,7 +15,7 @@ import pytest
 
 EXECUTABLES = {
     'magp_node': 'magp_ros.node:main',
-    'magp_replay': 'magp_ros.replay:main',
+    'magp_replay': 'magp_ros.replay.cli:main',
     'magp_train': 'magp_ros.training.train:main',
     'magp_train_mono': 'magp_ros.training.train_mono:main',
     'magp_eval': 'magp_ros.training.eval:main',

@@ -66,7 +66,8 @@ def _with_cameras(params, cameras):
 def replay(args):
     """Run the replay for parsed `args`; returns (exit status, stats dict)."""
     from magp_ros.params import Params
-    from magp_ros.pipeline import InputAssembler, Pipeline, SkippedSet, make_reconstructor
+    from magp_ros.assembler import InputAssembler, SkippedSet
+    from magp_ros.pipeline import Pipeline, make_reconstructor
     from magp_ros.replay import workers
     import msg_adapters
 
