@@ -189,3 +189,25 @@ def test_real_middlebury_pair():
     assert np.abs(L[ok] - warped).mean() < 0.6 * np.abs(L[ok] - Rr[ok]).mean()
     s2 = middlebury_motorcycle(size=(192, 256))
     assert s2['images'].shape == (2, 192, 256, 3) and s2['depth'].shape == (2, 192, 256)
+
+
+def test_depth_patterns_measure_only_where_a_sensor_would():
+    from magp_ros.training.oof.depth_patterns import PATTERNS, apply
+
+    s = generate(OOF_SEED_BASE + 3, kind='kitchen', rig='pair', effects=False)
+    gt, rgb = s['depth'][0], s['images'][0]
+    valid = np.isfinite(gt) & (gt > 0)
+    for p in PATTERNS:
+        d = apply(p, gt, rgb, np.random.default_rng(0))
+        have = np.isfinite(d)
+        assert have.any() and (have <= valid).all(), p              # never where nothing is
+        assert have.mean() < valid.mean(), p                          # always fewer than all
+        rel = np.abs(d[have] / gt[have] - 1)
+        assert np.median(rel) < 0.01, p                              # measurements, not guesses
+    rnd = apply('random', gt, rgb, np.random.default_rng(1))
+    assert 0.005 < np.isfinite(rnd).sum() / valid.sum() < 0.06
+    np.testing.assert_array_equal(rnd[np.isfinite(rnd)], gt[np.isfinite(rnd)])     # exact samples
+    lines = apply('scanlines', gt, rgb, np.random.default_rng(2))
+    assert 0 < np.isfinite(lines).sum() <= 16 * len(range(0, gt.shape[1], 4))     # 16 rings, every 4th column
+    with pytest.raises(ValueError):
+        apply('lidar', gt, rgb, np.random.default_rng(0))

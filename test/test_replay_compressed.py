@@ -17,6 +17,7 @@ import msg_adapters as ma
 from magp_ros import replay
 from magp_ros.params import Params
 from magp_ros.pipeline import output_topics
+from test_replay import read_bag
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TABLETOP = ROOT / 'bags' / 'tabletop_rgbd_2cam'
@@ -156,14 +157,3 @@ def test_poses_only_ground_truth(tmp_path, capsys):
     assert p['pairs'] == 2 and p['rot_deg'] < 0.5 and p['trans_m'] < 5e-3, p
     assert 'poses (each camera relative to the first, 2 pairs)' in stdout
     assert 'skipped: depth (no <camera>/gt/depth in the bag)' in stdout
-
-
-def read_bag(path):
-    from rosbags.highlevel import AnyReader
-    msgs, types = {}, {}
-    with AnyReader([pathlib.Path(path)]) as r:
-        for c in r.connections:
-            types[c.topic] = c.msgtype
-        for c, t, raw in r.messages():
-            msgs.setdefault(c.topic, []).append((t, r.deserialize(raw, c.msgtype)))
-    return msgs, types
