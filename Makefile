@@ -31,10 +31,11 @@ all: test
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 
-# requirements-fleet.txt (Ray, for magp_replay --ray) is optional at run time, but the tests
-# of the fleet replay need it, so the venv the tests run in has it.
-$(REQS_STAMP): requirements.txt requirements-fleet.txt | $(PY)
-	$(LOCKED) $(PY) -m pip install -r requirements.txt -r requirements-fleet.txt
+# requirements-fleet.txt (Ray, for magp_replay --ray) and requirements-eval.txt (the real
+# stereo pair magp_eval reports on) are not needed at run time, but their tests need them, so
+# the venv the tests run in has them.
+$(REQS_STAMP): requirements.txt requirements-fleet.txt requirements-eval.txt | $(PY)
+	$(LOCKED) $(PY) -m pip install -r requirements.txt -r requirements-fleet.txt -r requirements-eval.txt
 	touch $@
 
 # Quick (a few seconds), so always redone: the prefix never lags the source.
