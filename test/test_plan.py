@@ -109,3 +109,13 @@ def test_scale_evidence_counts_samples_and_their_reach():
     assert spread.samples >= TUNING.scale_min_samples and spread.reach == 1.0
     assert spread.supports_scale(TUNING)
     assert not ScaleEvidence.of_samples(np.full((8, 8), np.nan), 0.15).supports_scale(TUNING)
+
+
+def test_an_unreliable_view_keeps_its_ranking_below_a_scale_free_shape():
+    from magp_ros.engine.confidence import unreliable_confidence
+    from magp_ros.engine.tuning import TUNING
+
+    c = np.array([[1.0, 1.5, 3.0, 50.0]], np.float32)
+    u = unreliable_confidence(c)
+    assert np.all(np.diff(u[0]) > 0)                                   # the same order
+    assert u[0, 0] == 1.0 and np.all(1 - 1 / u <= TUNING.prior_accuracy + 1e-6)

@@ -7,7 +7,9 @@ Where it comes from, per pixel:
 - views composed with the shape prior (sparse or no rig samples): the accuracy measured for
   the composition against the distance to the nearest sample (`composed_confidence`);
 - views with given depth: the network's head at measured pixels, in the holes its error rate
-  scaled by the measured ratio (`filled_confidence`)."""
+  scaled by the measured ratio (`filled_confidence`);
+- views whose metric scale is not reliable (`scale_reliable`): any of the above with its
+  accuracy scaled down to at most a shape without its scale's (`unreliable_confidence`)."""
 from __future__ import annotations
 
 import numpy as np
@@ -37,3 +39,12 @@ def composed_confidence(samples):
         knots, values = zip(*TUNING.sample_accuracy)
         acc = np.interp(sample_distance(samples) / max(samples.shape), knots, values).astype(np.float32)
     return 1.0 / (1.0 - acc)
+
+
+def unreliable_confidence(conf):
+    """Confidence (H,W) of a view whose scale is not reliable: each pixel's accuracy 1 - 1/c
+    times TUNING.prior_accuracy (a shape whose scale is unknown), so the view ranks its
+    pixels as before but none claims more than that."""
+    acc = (1.0 - 1.0 / np.maximum(conf, np.float32(1.0))) * np.float32(TUNING.prior_accuracy)
+    return (1.0 / (1.0 - acc)).astype(np.float32)
+

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from magp_ros.engine.composition import monocular_away_from_samples, prior_at_sample_scale
-from magp_ros.engine.confidence import composed_confidence, filled_confidence
+from magp_ros.engine.confidence import composed_confidence, filled_confidence, unreliable_confidence
 from magp_ros.engine.geometry import backproject, in_unit, metric_unit, scale_intrinsics
 from magp_ros.engine.inputs import check_finite, check_inputs
 from magp_ros.engine.model import MAGP, MAGPConfig
@@ -322,9 +322,8 @@ class Reconstructor:
                 continue
             st.evidence.append(ScaleEvidence.of_samples(st.rig_points[i][0], self.tuning.samples_reach[1]))
         st.reliable = np.array([e.supports_scale(self.tuning) for e in st.evidence])
-        unsure = np.float32(1.0 / (1.0 - self.tuning.prior_accuracy))   # the confidence of a shape without its scale
         for i in np.flatnonzero(~st.reliable):
-            np.minimum(st.net["conf"][i], unsure, out=st.net["conf"][i])
+            st.net["conf"][i] = unreliable_confidence(st.net["conf"][i])
         st.ran.append("scale_evidence")
 
     def _stage_points(self, st):
