@@ -55,58 +55,14 @@ def test_measured_values_pass_through_and_nothing_measured_gives_none():
     assert np.all(depth_prior(one_line)[0] == 2.0)
 
 
-def test_a_hole_on_the_far_side_of_an_edge_takes_the_background():
-    # a box at 1 m in front of a wall at 3 m; the sensor loses 2 px on the wall beside it
-    d = np.full((40, 60), 3.0, np.float32)
-    d[10:30, 10:30] = 1.0
-    gt = d.copy()
-    d[10:30, 30:32] = np.nan
-    prior, _ = depth_prior(d)
-    assert np.all(prior[10:30, 30:32] == 3.0)
-    # nearest neighbour would have put half of that band on the box
-    from magp_ros.training.eval import nn_fill
-    assert np.any(nn_fill(d)[10:30, 30:32] == 1.0)
-    assert np.array_equal(prior[np.isfinite(d)], gt[np.isfinite(d)])
-
-
 # --------------------------------------------------------------------------- fast == reference
-# rim_fill and linear_inverse_fill visit only the pixels that can change (hole runs, triangle
-# spans); these are the straightforward full-image implementations they replaced, kept as the
-# reference. The fast ones must give the same result, bit for bit.
+# linear_inverse_fill visits only the pixels that can change (triangle spans); this is the
+# straightforward full-image implementation it replaced, kept as the reference. The fast one
+# must give the same result, bit for bit.
 
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from magp_ros.engine.rig.fill import linear_inverse_fill, nn_fill, rim_fill
-
-
-def _nearest_along_reference(valid, axis, reverse):
-    v = valid if axis == 1 else valid.T
-    if reverse:
-        v = v[:, ::-1]
-    idx = np.maximum.accumulate(np.where(v, np.arange(v.shape[1])[None], -1), axis=1)
-    if reverse:
-        idx = np.where(idx >= 0, v.shape[1] - 1 - idx, -1)[:, ::-1]
-    return idx if axis == 1 else idx.T
-
-
-def rim_fill_reference(depth, valid, filled_nn, rim_px=3):
-    h, w = depth.shape
-    rows, cols = np.indices((h, w))
-    vals, dists = [], []
-    for axis in (1, 0):
-        for reverse in (False, True):
-            idx = _nearest_along_reference(valid, axis, reverse)
-            ok = idx >= 0
-            src = np.clip(idx, 0, (w if axis == 1 else h) - 1)
-            val = depth[rows, src] if axis == 1 else depth[src, cols]
-            vals.append(np.where(ok, val, -np.inf))
-            dists.append(np.where(ok, np.abs((cols if axis == 1 else rows) - idx), np.iinfo(np.int32).max))
-    vals, dists = np.stack(vals), np.stack(dists)
-    dmin = dists.min(0)
-    near = dists <= 2 * dmin[None] + 2
-    far = np.where(near, vals, -np.inf).max(0)
-    rim = ~valid & (dmin <= rim_px) & np.isfinite(far)
-    return np.where(rim, far, filled_nn).astype(np.float32)
+from magp_ros.engine.rig.fill import linear_inverse_fill, nn_fill
 
 
 def linear_inverse_fill_reference(depth, valid, filled_nn):
@@ -162,75 +118,6 @@ def _holey(rng, h, w, hole_fraction, blobs=False, dead_rows=0, dead_cols=0, leve
     holes[rng.integers(0, h, dead_rows)] = True
     holes[:, rng.integers(0, w, dead_cols)] = True
     return np.where(holes, np.nan, depth).astype(np.float32)
-
-
-def _check_rim(d, rim_px=3):
-    valid = np.isfinite(d) & (d > 0)
-    if not valid.any():
-        return
-    dz = np.where(valid, d, 0).astype(np.float32)
-    filled, _ = nn_fill(dz, valid)
-    ref = rim_fill_reference(dz, valid, filled, rim_px)
-    for depth in (dz, d):                 # the hole values must not matter
-        got = rim_fill(depth, valid, filled, rim_px)
-        assert got.dtype == np.float32 and got.shape == ref.shape
-        np.testing.assert_array_equal(got, ref)
-
-
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**32 - 1), h=st.integers(1, 48), w=st.integers(1, 48),
-       hole_fraction=st.sampled_from([0.0, 0.02, 0.1, 0.3, 0.6, 0.9, 0.99, 1.0]),
-       blobs=st.booleans(), dead_rows=st.integers(0, 3), dead_cols=st.integers(0, 3),
-       levels=st.booleans(), rim_px=st.sampled_from([3, 3, 1, 2, 5, 0]))
-def test_rim_fill_equals_the_full_image_reference(seed, h, w, hole_fraction, blobs, dead_rows, dead_cols, levels, rim_px):
-    rng = np.random.default_rng(seed)
-    _check_rim(_holey(rng, h, w, hole_fraction, blobs, dead_rows, dead_cols, levels), rim_px)
-
-
-def test_rim_fill_edge_cases_equal_the_reference():
-    rng = np.random.default_rng(3)
-    base = rng.uniform(0.3, 5.0, (17, 23)).astype(np.float32)
-    cases = []
-    one = np.full_like(base, np.nan)
-    one[8, 11] = 2.0                                          # a single valid pixel
-    cases.append(one)
-    corner = np.full_like(base, np.nan)
-    corner[0, 0] = 1.5                                        # ... in a corner
-    cases.append(corner)
-    rows = base.copy()
-    rows[::2] = np.nan                                        # all-invalid rows
-    cases.append(rows)
-    cols = base.copy()
-    cols[:, 1::3] = np.nan                                    # all-invalid columns
-    cases.append(cols)
-    border = base.copy()
-    border[:4] = border[-2:] = np.nan                         # holes touching the border
-    border[:, :3] = border[:, -5:] = np.nan
-    cases.append(border)
-    frame = np.full_like(base, np.nan)
-    frame[[0, -1]] = 1.0                                      # only the frame measured
-    frame[:, [0, -1]] = 4.0
-    cases.append(frame)
-    cases.append(np.where(rng.random(base.shape) < 0.5, np.nan, base))
-    cases.append(np.where(np.indices(base.shape).sum(0) % 2 == 0, np.nan, base))  # checkerboard
-    cases.append(np.full((1, 9), np.nan, np.float32))         # 1-pixel-high / -wide images
-    cases[-1][0, 4] = 1.0
-    cases.append(cases[-1].T.copy())
-    cases.append(np.array([[np.nan, 1.0]], np.float32))
-    for d in cases:
-        for rim_px in (3, 1, 8):
-            _check_rim(d, rim_px)
-
-
-def test_rim_fill_on_realistic_sensor_depth_equals_the_reference():
-    from magp_ros.training.synth import sample_views, simulate_depth_sensor
-
-    s = sample_views(7, 1, 160, 120, "tabletop")
-    d = simulate_depth_sensor(s["depth"][0], s["rgb"][0], np.random.default_rng(0), "realistic",
-                              normal=s["normal"][0], K=s["K"][0])
-    _check_rim(d)
-    rng = np.random.default_rng(1)
-    _check_rim(np.where(_holey(rng, 120, 160, 0.01, blobs=True) > 0, d, np.nan))
 
 
 def _check_linear(d):

@@ -227,9 +227,9 @@ def test_image_only_views_posed_by_matching_get_triangulated_structure():
 
 
 def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
-    """Sparse samples on the left third of a view. Near them the output is the log-mean of
-    the pass that was given them and the monocular depth scaled to them; far from them it is
-    the monocular depth's shape times the samples' median scale. A monocular depth with a
+    """Sparse samples on the left third of a view. Near them the output is the pass that was
+    given them; far from them it is the monocular depth's shape times the samples' median
+    scale. A monocular depth with a
     drifting scale (what the network's guess away from the rig's samples looks like) is
     corrected where samples reach, and nothing jumps between."""
     gt = ev.heldout_scene(3)["depth"][0].astype(np.float32)          # (240, 320) metres
@@ -246,10 +246,7 @@ def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
     near = d < TUNING.samples_reach[0] * w - 1
     assert near.mean() > 0.2
     field = composition.local_scale_field(mono, full, samples)
-    assert 0 < TUNING.near_mono_weight < 1
-    a = TUNING.near_mono_weight * np.clip(d / (TUNING.near_mono_ramp * w), 0, 1)
-    expect = np.exp((1 - a) * np.log(full) + a * (np.log(mono) + field))
-    np.testing.assert_allclose(out[near], expect[near], rtol=1e-5)
+    np.testing.assert_allclose(out[near], full[near], rtol=1e-5)
     np.testing.assert_allclose(out[samples], full[samples], rtol=1e-6)     # the samples are kept
     # the right third, far from every sample: mono's shape (drift included) at one scale, the
     # samples' median ratio (about 1/3, over the drift where they are)

@@ -70,9 +70,6 @@ class Tuning:
 
     # ---------------------------------------------------------------- fill (depth prior)
     fill_sparse_fraction: float = 0.1     # share of valid pixels below which depth is interpolated, not hole-filled
-    fill_rim_px: int = 3                  # px: hole pixels this close to a measurement take the farthest nearby one
-    fill_rim_near_factor: int = 2         # a rim's "nearby" measurements lie within factor * nearest + slack px
-    fill_rim_near_slack: int = 2          # px: the slack of that bound
 
     # ---------------------------------------------------------------- relative pose
     pose_n_features: int = 4000           # SIFT keypoints per view for pose matching (full resolution)
@@ -120,8 +117,6 @@ class Tuning:
     scale_field_sigma: float = 0.04       # of the long side: reach of one sample's local scale
     scale_field_floor: float = 1e-3       # sample weight (of its densest) below which the median scale takes over
     samples_reach: tuple = (0.1, 0.15)    # of the long side: the samples' pass counts to the first, the prior alone from the second
-    near_mono_weight: float = 0.5         # share (in log depth) of the scaled prior near the samples
-    near_mono_ramp: float = 0.05          # of the long side: distance over which that share rises from 0 at a sample
     sample_accuracy: tuple = ((0.0, 0.95), (0.0125, 0.88), (0.035, 0.54), (0.075, 0.39), (0.125, 0.32),
                               (0.2, 0.32), (0.32, 0.30), (0.5, 0.30))   # (distance to the nearest sample of the long side, accuracy)
     prior_accuracy: float = 0.062         # accuracy of a view that takes the prior's shape whole

@@ -8,11 +8,10 @@ network has to beat. Two fills, chosen by how much of the view is measured:
   is linear in image coordinates on a plane, so this is exact on the floors, walls and box faces
   robots see; outside the samples' hull, nearest neighbour.
 - dense input with holes (structured light, ToF): nearest-neighbour fill (OpenCV distance
-  transform labels), except on a hole's rim (within `TUNING.fill_rim_px` pixels of a measurement along a
-  row or column), which takes the farthest of the nearby measurements. Such sensors lose depth
-  on the far side of depth edges (the emitter's shadow), beyond their range and on grazing
-  surfaces: the missing surface is behind its surroundings, not in front. Linear interpolation
-  across edge holes would blend foreground and background.
+  transform labels). Linear interpolation across edge holes would blend foreground and
+  background. (Taking the farther of the nearby measurements on a hole's rim, as a projector's
+  shadow suggests, helped only on the training renderer's own sensor model and was removed:
+  doc/ablation.md.)
 
 Both return the distance to the nearest measured pixel too: the network's "how far is the
 evidence" cue. numpy in, numpy out; works at any resolution (the Reconstructor fills at the
@@ -104,64 +103,6 @@ def linear_inverse_fill(depth, valid, filled_nn):
     return out
 
 
-_NONE = np.iinfo(np.int32).max     # "no measurement in that direction"
-
-
-def _hole_runs(valid):
-    """The holes of `valid` (n,m) in raster order: their flat indices and the distance to the
-    nearest measurement before and after each along its row (_NONE where the row has none).
-    Works on runs of holes, so it costs O(holes), not O(pixels)."""
-    n, m = valid.shape
-    pv = np.ones((n, m + 2), bool)                 # a measured sentinel at both ends of each row
-    pv[:, 1:-1] = valid
-    f = pv.reshape(-1)
-    starts = np.flatnonzero(f[1:] < f[:-1]) + 1    # each run's first hole, in f
-    lengths = np.flatnonzero(f[1:] > f[:-1]) + 1 - starts
-    row = starts // (m + 2)
-    c0 = starts - row * (m + 2) - 1                # column of each run's first hole
-    run = np.repeat(np.arange(len(starts)), lengths)
-    o = np.arange(run.size) - (np.cumsum(lengths) - lengths)[run]   # position inside the run
-    idx = (row * m + c0)[run] + o
-    before = np.where((c0 > 0)[run], o + 1, _NONE)
-    after = np.where((c0 + lengths < m)[run], lengths[run] - o, _NONE)
-    return idx, before, after
-
-
-def rim_fill(depth, valid, filled_nn, rim_px=TUNING.fill_rim_px):
-    """Hole pixels within rim_px of a measurement along a row or column take the farthest of
-    the nearest measurements left, right, above and below that are about as close as the
-    nearest one (at most 2 * nearest + 2 pixels away: TUNING.fill_rim_near_*); the rest keep
-    `filled_nn`.
-
-    The four distances come from the runs of holes along the rows and the columns, so only
-    hole pixels are visited (test_fill checks it against the full-image scans it replaced)."""
-    out = np.array(filled_nn, dtype=np.float32, order="C")      # a copy, as np.where made
-    valid = np.ascontiguousarray(valid, dtype=bool)
-    h, w = valid.shape
-    idx, left, right = _hole_runs(valid)
-    if idx.size == 0:
-        return out
-    idx_t, up_t, down_t = _hole_runs(np.ascontiguousarray(valid.T))
-    pos = np.empty(h * w, np.intp)                 # raster index -> position among the holes
-    pos[idx] = np.arange(idx.size)
-    pos = pos[(idx_t % h) * w + idx_t // h]        # the column scan's holes, in raster order
-    up, down = np.empty_like(up_t), np.empty_like(down_t)
-    up[pos], down[pos] = up_t, down_t
-    dists = np.stack([left, right, up, down])      # (4, holes)
-    dmin = dists.min(0)
-    sel = np.flatnonzero(dmin <= rim_px)
-    if sel.size == 0:
-        return out
-    idx, dists, dmin = idx[sel], dists[:, sel], dmin[sel]
-    near = dists <= TUNING.fill_rim_near_factor * dmin[None] + TUNING.fill_rim_near_slack   # never for _NONE
-    step = np.array([-1, 1, -w, w])[:, None]
-    src = idx[None] + step * np.where(near, dists, 0)
-    far = np.where(near, np.asarray(depth).reshape(-1)[src], -np.inf).max(0)
-    rim = np.isfinite(far)
-    out.reshape(-1)[idx[rim]] = far[rim]
-    return out
-
-
 def depth_prior(depth):
     """depth (H,W) metres, NaN or <= 0 invalid -> (prior (H,W) float32 metres, dist (H,W)
     pixels to the nearest measurement), or (None, None) when nothing is measured."""
@@ -176,6 +117,4 @@ def depth_prior(depth):
     filled, dist = nn_fill(d, valid)
     if n < TUNING.fill_sparse_fraction * valid.size:
         filled = linear_inverse_fill(d, valid, filled)
-    else:
-        filled = rim_fill(d, valid, filled)
     return filled, dist
