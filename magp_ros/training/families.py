@@ -97,6 +97,31 @@ def _sgbm(s):
     return d
 
 
+def _points_one_factor(out, s):
+    """δ<1.25 of an images-only result's points in camera 0's frame after one scale factor for
+    the whole scene (images carry no scale, but the views must agree with each other): the
+    share of pixels whose point error is under 25 % of their distance from their camera."""
+    from magp_ros.engine.geometry import backproject
+
+    T0inv = np.linalg.inv(s["cam_to_world"][0])
+    ok, err, dist, pred_d, gt_d = [], [], [], [], []
+    for v in range(len(s["images"])):
+        gt = s["depth"][v]
+        m = _valid(gt) & np.isfinite(out.depth[v])
+        Tv = T0inv @ s["cam_to_world"][v]                          # view v in camera 0's frame
+        P = backproject(np.where(m, gt, 0.0), s["K"][v], Tv, np.float64)[m]
+        Q = out.points[v][m].astype(np.float64)
+        ok.append((P, Q, Tv[:3, 3], out.cam_to_world[v][:3, 3]))
+        pred_d.append(out.depth[v][m])
+        gt_d.append(gt[m])
+    k = float(np.median(np.concatenate(gt_d)) / np.median(np.concatenate(pred_d)))
+    for P, Q, c, _ in ok:
+        err.append(np.linalg.norm(k * Q - P, axis=1))
+        dist.append(np.linalg.norm(P - c, axis=1))
+    e, r = np.concatenate(err), np.concatenate(dist)
+    return float(np.mean(e / r < 0.25))
+
+
 def evaluate_scene(rec, s, family, rng):
     from magp_ros.training.eval import nn_fill
 
@@ -125,6 +150,7 @@ def evaluate_scene(rec, s, family, rng):
         q = d / gt[v][m]
         al.append(float(np.mean(np.maximum(q, 1 / q) < 1.25)))
     r["images_only_aligned_d1.25"] = float(np.mean(al))
+    r["images_only_points_d1.25"] = _points_one_factor(img, s)
     r["depth_input"] = {}
     for p in PATTERNS:
         D = _depth_input(family, p, s, rng)
@@ -167,7 +193,8 @@ def summarise(records):
              "d1.25": float(np.mean([v["d1.25"] for v in views])),
              "off25": int(off.sum()), "off25_flagged": float(flag[off].mean()) if off.any() else math.nan,
              "within5": int(good.sum()), "within5_flagged": float(flag[good].mean()) if good.any() else math.nan,
-             "images_only_aligned_d1.25": float(np.mean([r["images_only_aligned_d1.25"] for r in rs]))}
+             "images_only_aligned_d1.25": float(np.mean([r["images_only_aligned_d1.25"] for r in rs])),
+             "images_only_points_d1.25": float(np.mean([r["images_only_points_d1.25"] for r in rs]))}
         for p in PATTERNS:
             ps = [r["depth_input"][p] for r in rs if p in r["depth_input"]]
             if ps:
@@ -214,7 +241,8 @@ def markdown(S):
          row("posed RGB: share of those flagged unreliable", "off25_flagged", ">= 90 %", pct=True),
          row("posed RGB: views within 5 %", "within5", nd=0),
          row("posed RGB: share of those flagged unreliable", "within5_flagged", "<= 20 %", pct=True),
-         row("images only, median-aligned δ<1.25", "images_only_aligned_d1.25", ">= 0.70")]
+         row("images only, median-aligned δ<1.25", "images_only_aligned_d1.25", ">= 0.70"),
+         row("images only, points with one factor per scene: δ<1.25", "images_only_points_d1.25")]
     for p, name in (("random", "1-5 % random samples"), ("scanlines", "scan lines"), ("holes", "depth camera holes")):
         L.append(sub(f"depth input, {name}: Abs (m)", f"depth_{p}", "magp"))
         L.append(sub(f"depth input, {name}: nearest fill Abs (m)", f"depth_{p}", "nn_fill"))
