@@ -13,6 +13,9 @@ What it measures (each configuration in a fresh process, so peak RSS is that con
   cross-view blocks, plane sweep, DPT head, rest) with forward hooks -> PNG cost curve.
 - bf16 autocast accuracy: relative depth difference against fp32 on synthetic samples.
 - torch.profiler top operators for 2 views at the default resolution.
+- posed RGB rigs (--posed-rgb runs only these): 2 and 4 RGB views at 280x280 of held-out scenes
+  with intrinsics and extrinsics but no depth (the rig triangulates it): ms a call and the
+  median ms of each stage of the Reconstructor's plan.
 
 Inputs: synthetic tabletop scenes (magp_ros.training.synth) at 280x280 (the size the peer benchmark
 uses), with intrinsics, poses and realistic sensor depth for every view (the node's RGB-D
@@ -437,7 +440,58 @@ def worker_profile(spec):
     return out
 
 
-WORKERS = {"config": worker_config, "ceiling": worker_ceiling, "curve": worker_curve,
+def posed_rgb_inputs(views, side, scenes):
+    """Reconstructor kwargs of held-out scenes (magp_eval's test seeds) seen by `views` RGB
+    cameras with intrinsics and extrinsics, no depth: the rig triangulates it."""
+    from magp_ros.training import seeds
+    from magp_ros.training.synth import sample_views
+
+    out = []
+    for i in range(scenes):
+        s = sample_views(seeds.TEST.seed(i), views, side, side)
+        out.append({"images": list(s["rgb"]), "K": list(s["K"]), "cam_to_world": list(s["cam_to_world"])})
+    return out
+
+
+def worker_posed(spec):
+    """Posed RGB rigs (K and cam_to_world given, no depth): ms a Reconstructor call over a few
+    held-out scenes, and the median ms of each of its stages (`Reconstructor._stage_*`)."""
+    _setup(spec["threads"])
+    import numpy as np
+
+    from magp_ros.engine.reconstructor import Reconstructor
+
+    weights, wlabel = _weights()
+    rec = Reconstructor(weights=weights)
+    kws = posed_rgb_inputs(spec["views"], spec["in"], spec["scenes"])
+    per_stage = {}
+    for name in [n for n in dir(rec) if n.startswith("_stage_")]:
+        f = getattr(rec, name)
+
+        def timed(st, _f=f, _n=name[len("_stage_"):]):
+            t = time.perf_counter()
+            try:
+                return _f(st)
+            finally:
+                per_stage.setdefault(_n, []).append(time.perf_counter() - t)
+        setattr(rec, name, timed)
+    for kw in kws:
+        rec(**kw)                        # warm-up: one call per scene
+    per_stage.clear()
+    ts = []
+    for _ in range(spec["iters"]):
+        for kw in kws:
+            t = time.perf_counter()
+            rec(**kw)
+            ts.append(time.perf_counter() - t)
+    n = len(ts)
+    # a stage that ran in every call: its median; a conditional one: its mean over all calls
+    stages = {k: 1e3 * (float(np.median(v)) if len(v) == n else sum(v) / n) for k, v in per_stage.items()}
+    return {"spec": spec, "weights": wlabel, "call_ms": bu.stats_ms(ts), "stages_ms": stages,
+            "case": rec.plan(kws[0]["K"], kws[0]["cam_to_world"], [None] * spec["views"]).case.value}
+
+
+WORKERS = {"config": worker_config, "posed": worker_posed, "ceiling": worker_ceiling, "curve": worker_curve,
            "bf16acc": worker_bf16acc, "profile": worker_profile}
 
 
@@ -548,10 +602,15 @@ def _run(args):
     # from the rig first), and images alone (poses from matched features); both use the shape prior
     for setting in ("camera", "image"):
         configs.append({"views": 2, "res": res0, "in": IN_SIZE, "bf16": False, "setting": setting})
-    for c in configs:
+    for c in [] if args.posed_rgb else configs:
         c.update(iters=iters if c["res"] == res0 else max(3, iters // 3), warmup=1 if q else 3,
                  max_s=20 if q else 40)
         details["configs"].append(W("config", c))
+
+    details["posed_rgb"] = posed_rgb_rows(W, iters, q)
+    if args.posed_rgb:
+        return {"name": "model", "figures": posed_rgb_figures(details["posed_rgb"]), "details": details,
+                "load_label": bu.load_label(load_before)}
 
     shapes = {}
     for c in details["configs"]:
@@ -578,6 +637,20 @@ def _run(args):
             "figures": figures(details, res0), "details": details}
 
 
+def posed_rgb_rows(W, iters, quick):
+    """The posed-RGB rig rows: 2 and 4 RGB cameras with K and extrinsics, 280x280."""
+    return [W("posed", {"views": v, "in": IN_SIZE, "scenes": 2 if quick else 4,
+                        "iters": 1 if quick else max(2, iters // 5)}) for v in (2, 4)]
+
+
+def posed_rgb_figures(rows):
+    return [bu.figure(f"Reconstructor call, {r['spec']['views']} posed RGB views {r['spec']['in']}x{r['spec']['in']}"
+                      " (K and extrinsics, no depth): median / p95",
+                      f"{r['call_ms']['median']:.1f} / {r['call_ms']['p95']:.1f}", "ms",
+                      note=f"{r['spec']['scenes']} held-out scenes; median ms by stage: " + ", ".join(
+                          f"{k} {v:.1f}" for k, v in r["stages_ms"].items() if v >= 0.05)) for r in rows]
+
+
 def find(details, views, res, bf16=False, setting="full"):
     for c in details["configs"]:
         s = c["spec"]
@@ -602,6 +675,7 @@ def figures(d, res0):
         F.append(bu.figure(f"forward FLOPs and rate, {tag}",
                            f"{c['flops'] / 1e9:.2f} GFLOP, {c['gflops_per_s']:.1f} GFLOP/s", "",
                            note=f"{100 * c['gflops_per_s'] / ceil[dt]:.1f}% of the {dt} matmul ceiling; peak RSS {c['peak_rss_mb']:.0f} MB"))
+    F += posed_rgb_figures(d.get("posed_rgb", []))
     F.append(bu.figure("matmul ceiling fp32 / bf16 (square GEMM, best size)",
                        f"{ceil['fp32']:.0f} / " + (f"{ceil['bf16']:.0f}" if "bf16" in ceil else
                                                    "not timed (no bf16 instructions: the model runs fp32)"), "GFLOP/s",
@@ -681,6 +755,8 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
     ap.add_argument("--iters", type=int, default=None, help="timed iterations per configuration")
     ap.add_argument("--quick", action="store_true", help="tiny iteration counts (smoke test of the tooling)")
+    ap.add_argument("--posed-rgb", action="store_true",
+                    help="only the posed-RGB rig rows (2 and 4 RGB views with K and extrinsics)")
     ap.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
     ap.add_argument("--spec", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
