@@ -37,12 +37,9 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
     cu = rad + step * np.arange(cols, dtype=np.float64)
     cv = rad + step * np.arange(rows, dtype=np.float64)
     # the patches of view i, once: texture and zero-mean values
-    g = np.arange(-rad, rad + 1, dtype=np.float32)
-    du, dv = (o.ravel() for o in np.meshgrid(g, g))
-    U, V = np.meshgrid(cu, cv)
-    px = (U.reshape(-1, 1) + du[None]).astype(np.int64)
-    py = (V.reshape(-1, 1) + dv[None]).astype(np.int64)
-    patches = grey_i[py, px].reshape(rows, cols, -1)
+    # (the lattice's patches, raster order inside each: the windows at every step-th pixel)
+    win = np.lib.stride_tricks.sliding_window_view(grey_i, (2 * rad + 1, 2 * rad + 1))
+    patches = win[::step, ::step][:rows, :cols].reshape(rows, cols, -1)
     A = patches - patches.mean(2, keepdims=True)
     NA = np.sqrt((A * A).sum(2))
     textured = patches.std(2) >= t.grow_min_std
@@ -66,8 +63,8 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
             break
         r, c = np.nonzero(front)
         m = len(r)
-        uvc = np.c_[cu[c], cv[r]]
-        rays = np.c_[uvc, np.ones(m)] @ Ki_inv.T                                # (M,3), z = 1
+        uvc = np.column_stack([cu[c], cv[r]])
+        rays = tri.homogeneous(uvc) @ Ki_inv.T                                # (M,3), z = 1
         # candidate surface normals (M,4,3): fronto-parallel and the world axes, facing the camera
         ray = rays / np.linalg.norm(rays, axis=1, keepdims=True)
         nrm = np.concatenate([-ray[:, None], tri.facing_axes(ray, T_i[:3, :3])], 1)
@@ -75,13 +72,13 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
         # candidate plane to this cell's ray
         nz = nb[:, r, c].T                                                          # (M,4)
         fm, fa = np.nonzero(np.isfinite(nz))                                        # sorted by cell
-        X_nb = np.c_[uvc[fm] + offs[fa], np.ones(len(fm))] @ Ki_inv.T * nz[fm, fa][:, None]   # (R,3)
+        X_nb = tri.homogeneous(uvc[fm] + offs[fa]) @ Ki_inv.T * nz[fm, fa][:, None]   # (R,3)
         with np.errstate(divide="ignore", invalid="ignore"):
             zc = np.einsum("rnk,rk->rn", nrm[fm], X_nb) / np.einsum("rnk,rk->rn", nrm[fm], rays[fm])  # (R,4)
         ok = np.isfinite(zc) & (zc > 0)
         zc = np.where(ok, zc, 1.0)
         zn = tri.plane_zncc(grey_i, grey_j, uvc[fm], zc, nrm[fm], K_i, K_j, T_ij, A[r[fm], c[fm]],
-                            NA[r[fm], c[fm]], rad)
+                            NA[r[fm], c[fm]], rad, Ki_inv)
         zn[~ok] = -1.0
         k = zn.argmax(1)
         rb = zn[np.arange(len(fm)), k]
@@ -91,21 +88,21 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
         best, zb, nb_ = rb[pick], zc[pick, k[pick]], nrm[fm[pick], k[pick]]
         zr = zb[:, None] * np.array(refine)
         zn = tri.plane_zncc(grey_i, grey_j, uvc, zr, np.repeat(nb_[:, None], len(refine), 1), K_i, K_j, T_ij,
-                            A[r, c], NA[r, c], rad)
+                            A[r, c], NA[r, c], rad, Ki_inv)
         better = zn.max(1) > best
         zb = np.where(better, zr[np.arange(m), zn.argmax(1)], zb)
         best = np.maximum(best, zn.max(1))
         # the match must stand out along its epipolar line: half a cell's step of disparity
         # nearer and farther must correlate clearly worse
         off = _depth_one_step(rays * zb[:, None], K_j, T_ij, step / 2)
-        alt = tri.plane_zncc(grey_i, grey_j, uvc, np.c_[zb * off[:, 0], zb * off[:, 1]],
-                             np.stack([nb_, nb_], 1), K_i, K_j, T_ij, A[r, c], NA[r, c], rad)
+        alt = tri.plane_zncc(grey_i, grey_j, uvc, np.column_stack([zb * off[:, 0], zb * off[:, 1]]),
+                             np.stack([nb_, nb_], 1), K_i, K_j, T_ij, A[r, c], NA[r, c], rad, Ki_inv)
         take = (best >= t.grow_min_zncc) & (best - alt.max(1) >= t.grow_peak_margin)
         Z[r[take], c[take]] = zb[take]
         tried_with[r, c] = n_nb[r, c]
     grown = np.isfinite(Z) & ~seeded
     r, c = np.nonzero(grown)
-    return np.c_[cu[c], cv[r]], Z[r, c]
+    return np.column_stack([cu[c], cv[r]]), Z[r, c]
 
 
 def _depth_one_step(X, K_j, T_ij, px):
@@ -117,7 +114,7 @@ def _depth_one_step(X, K_j, T_ij, px):
     e = 1e-3
     d = np.linalg.norm(proj(X * (1 + e)) - proj(X), axis=1) / e                  # px per unit log depth
     k = np.clip(px / np.maximum(d, 1e-6), 0.005, 0.3)
-    return np.c_[1 - k, 1 + k]
+    return np.column_stack([1 - k, 1 + k])
 
 
 def _to_view(uv, z, K_i, T_i, K_j, T_j, shape_j):

@@ -30,11 +30,12 @@ from magp_ros.engine.tuning import TUNING
 
 
 def features(rgb, nfeatures=TUNING.tri_n_features, layers=TUNING.tri_sift_layers, max_side=TUNING.tri_max_side,
-             denoise=True):
+             denoise=True, grey=None):
     """uint8 RGB (H,W,3) or grey -> (keypoints (N,2) float64 in input pixels, RootSIFT
     descriptors (N,128) float32), found on the image downscaled to `max_side` (None: as it is).
-    Empty arrays when the image has no texture."""
-    grey, f = grey_image(rgb, max_side, denoise)
+    Empty arrays when the image has no texture. `grey`: grey_image(rgb, max_side, denoise)
+    when the caller has it."""
+    grey, f = grey_image(rgb, max_side, denoise) if grey is None else grey
     sift = cv2.SIFT_create(nfeatures=nfeatures, nOctaveLayers=layers, contrastThreshold=TUNING.tri_contrast)
     kp, desc = sift.detectAndCompute(grey, None)
     if desc is None or len(kp) == 0:
@@ -167,27 +168,50 @@ def _plane_normals(X, R):
 def facing_axes(ray, R):
     """The world axes as surface normals (M,3,3) at unit rays (M,3) of a camera with
     camera-to-world rotation R, each turned to face the camera."""
-    axes = []
-    for axis in R:                                  # rows of R: world axes in camera coordinates
-        n = np.broadcast_to(axis, (len(ray), 3))
-        axes.append(np.where((n * ray).sum(1, keepdims=True) < 0, n, -n))
-    return np.stack(axes, 1)
+    R = np.asarray(R)                               # rows of R: world axes in camera coordinates
+    facing = (ray[:, None, :] * R[None]).sum(2, keepdims=True) < 0          # (M,3,1)
+    return np.where(facing, R[None], -R[None])
 
 
-def plane_zncc(grey_i, grey_j, uv, z, n, K_i, K_j, T_ij, a, na, r):
+def patch_offsets(r):
+    """(du, dv): the float32 pixel offsets (P,) of a (2r+1)^2 patch in raster order (shared,
+    read-only)."""
+    o = _PATCH_OFFSETS.get(r)
+    if o is None:
+        g = np.arange(-r, r + 1, dtype=np.float32)
+        o = tuple(a.ravel() for a in np.meshgrid(g, g))
+        for a in o:
+            a.flags.writeable = False
+        o = _PATCH_OFFSETS[r] = o
+    return o
+
+
+_PATCH_OFFSETS = {}
+
+
+def homogeneous(uv):
+    """(M,2) pixels -> (M,3) float64 (u, v, 1)."""
+    h = np.empty((len(uv), 3))
+    h[:, :2] = uv
+    h[:, 2] = 1.0
+    return h
+
+
+def plane_zncc(grey_i, grey_j, uv, z, n, K_i, K_j, T_ij, a, na, r, Ki_inv=None):
     """ZNCC (M,C) of view i's (2r+1)^2 patches around pixels uv (M,2) (their zero-mean values
     a (M,P) and norms na (M,)) with view j's image through the planes at depth z (M,C) with
     normals n (M,C,3) in camera i (the planes' homographies; T_ij: camera i -> camera j).
-    grey_*: float32 (H,W). -1 where a patch leaves view j or a plane is behind a camera."""
+    grey_*: float32 (H,W). -1 where a patch leaves view j or a plane is behind a camera.
+    Ki_inv: np.linalg.inv(K_i), when the caller has it."""
     R, t = T_ij[:3, :3], T_ij[:3, 3]
-    Ki_inv = np.linalg.inv(K_i)
-    g = np.arange(-r, r + 1, dtype=np.float32)
-    du, dv = (o.ravel() for o in np.meshgrid(g, g))                         # (P,) offsets
+    if Ki_inv is None:
+        Ki_inv = np.linalg.inv(K_i)
+    du, dv = patch_offsets(r)                                               # (P,) offsets
     # patch pixels as (M,1,P) planes of x and y, in float32 (numpy runs ~4x slower over a
     # trailing axis of 3)
     x = (uv[:, :1].astype(np.float32) + du[None])[:, None]
     y = (uv[:, 1:].astype(np.float32) + dv[None])[:, None]
-    X = (np.c_[uv, np.ones(len(uv))] @ Ki_inv.T)[:, None] * z[..., None]    # (M,C,3) camera i
+    X = (homogeneous(uv) @ Ki_inv.T)[:, None] * z[..., None]                # (M,C,3) camera i
     d = np.einsum("mck,mck->mc", n, X)
     # Through the plane n.Y = d, the pixel (x, y) maps to K_j (R ray + t (n.ray) / d) with
     # ray = K_i^-1 (x, y, 1): the part H (x, y, 1), H = K_j R K_i^-1, is the same for every
@@ -208,7 +232,7 @@ def plane_zncc(grey_i, grey_j, uv, z, n, K_i, K_j, T_ij, a, na, r):
     b = pj - pj.mean(2, keepdims=True)
     with np.errstate(invalid="ignore"):
         zn = (a[:, None] * b).sum(2) / (na[:, None] * np.sqrt((b * b).sum(2)) + 1e-6)
-    return np.nan_to_num(zn, nan=-1.0)
+    return zn if np.isfinite(zn).all() else np.nan_to_num(zn, nan=-1.0)
 
 
 def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=TUNING.tri_patch_r):
@@ -222,10 +246,10 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=TUNING.tri_pat
     best = np.full(m, -1.0)
     if m == 0:
         return best
-    X = (np.c_[uv, np.ones(m)] @ np.linalg.inv(K_i).T) * z[:, None]         # (M,3) camera i
+    Ki_inv = np.linalg.inv(K_i)
+    X = (homogeneous(uv) @ Ki_inv.T) * z[:, None]                           # (M,3) camera i
     T = np.linalg.inv(T_j) @ T_i
-    g = np.arange(-r, r + 1, dtype=np.float32)
-    du, dv = (o.ravel() for o in np.meshgrid(g, g))
+    du, dv = patch_offsets(r)
     pi = _bilinear(grey_i, uv[:, :1].astype(np.float32) + du[None], uv[:, 1:].astype(np.float32) + dv[None])
     a = pi - pi.mean(1, keepdims=True)                                      # (M,P)
     na = np.sqrt((a * a).sum(1))
@@ -237,7 +261,7 @@ def photo_consistent(grey_i, grey_j, uv, z, K_i, K_j, T_i, T_j, r=TUNING.tri_pat
             break
         n = n[todo]
         zn = plane_zncc(grey_i, grey_j, uv[todo], np.repeat(z[todo, None], n.shape[1], 1), n, K_i, K_j, T,
-                        a[todo], na[todo], r)
+                        a[todo], na[todo], r, Ki_inv)
         best[todo] = np.maximum(best[todo], zn.max(1))
         todo = todo[best[todo] < TUNING.tri_min_zncc]
     return best
@@ -402,7 +426,10 @@ def metric_evidence(images, K, T, depth, views, cache=None):
                 continue
             for k in (i, j):
                 if k not in feats:
-                    feats[k] = features(images[k])
+                    # the grey image features are found on is the one matches are checked on
+                    g, f = grey_image(images[k])
+                    feats[k] = features(images[k], grey=(g, f))
+                    greys.setdefault(k, (g.astype(np.float32), f))
             h, w = images[i].shape[:2]
             band_px, max_side = TUNING.tri_band_px, TUNING.tri_max_side
             band = band_px * max(h, w) / max_side if max(h, w) > max_side else band_px
