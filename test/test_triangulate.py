@@ -290,8 +290,8 @@ def test_image_only_views_with_sparse_rig_samples_take_the_first_pass_shape_far_
     second, rescaled to the first pass's median depth as before."""
     calls = []
 
-    def spy(mono, full, samples):
-        out = monocular_away_from_samples(mono, full, samples)
+    def spy(mono, full, samples, dist=None):
+        out = monocular_away_from_samples(mono, full, samples, dist)
         calls.append((mono, samples.mean(), out))
         return out
 
@@ -353,9 +353,9 @@ def test_composed_views_publish_the_accuracy_measured_for_the_composition():
     calls = []
     orig = reconstructor.monocular_away_from_samples
 
-    def spy(mono, full, smp):
+    def spy(mono, full, smp, dist=None):
         calls.append(smp.copy())
-        return orig(mono, full, smp)
+        return orig(mono, full, smp, dist)
 
     rec = Reconstructor(num_threads=1)
     with pytest.MonkeyPatch.context() as mp:

@@ -31,16 +31,17 @@ def local_scale_field(mono, full, samples):
     return cv2.resize(field, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
-def monocular_away_from_samples(mono, full, samples):
+def monocular_away_from_samples(mono, full, samples, dist=None):
     """Depth (H,W) from `full` (a pass given sparse samples, bool (H,W)) and the monocular
     depth `mono` scaled to the samples by `local_scale_field`. Near the samples, where `full`
     interpolates between them as every view that sees them does, the two are averaged in log
     depth (TUNING.near_mono_weight, from TUNING.near_mono_ramp on; at the samples `full` alone, which keeps
     them): their errors differ, so the mean is better than either. Farther out, where `full`
     can only extrapolate the nearest samples, the scaled monocular depth alone; a linear blend
-    between TUNING.samples_reach's two distances."""
+    between TUNING.samples_reach's two distances. dist: sample_distance(samples), when the
+    caller has it."""
     near, far = (r * max(mono.shape) for r in TUNING.samples_reach)
-    dist = sample_distance(samples)
+    dist = sample_distance(samples) if dist is None else dist
     wm = (TUNING.near_mono_weight * np.clip(dist / (TUNING.near_mono_ramp * max(mono.shape)), 0.0, 1.0)
           + (1 - TUNING.near_mono_weight) * np.clip((dist - near) / (far - near), 0.0, 1.0))
     log_mono = np.log(np.maximum(mono, 1e-12)) + local_scale_field(mono, full, samples)

@@ -28,12 +28,14 @@ def sample_distance(samples):
     return cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)
 
 
-def composed_confidence(samples):
+def composed_confidence(samples, dist=None):
     """Confidence (H,W) of a view composed by `monocular_away_from_samples` (samples bool
-    (H,W); none: the prior's shape whole), in the confidence head's terms: 1 / (1 - accuracy)."""
+    (H,W); none: the prior's shape whole), in the confidence head's terms: 1 / (1 - accuracy).
+    dist: sample_distance(samples), when the caller has it."""
     if not samples.any():
         acc = np.full(samples.shape, TUNING.prior_accuracy, np.float32)
     else:
         knots, values = zip(*TUNING.sample_accuracy)
-        acc = np.interp(sample_distance(samples) / max(samples.shape), knots, values).astype(np.float32)
+        dist = sample_distance(samples) if dist is None else dist
+        acc = np.interp(dist / max(samples.shape), knots, values).astype(np.float32)
     return 1.0 / (1.0 - acc)

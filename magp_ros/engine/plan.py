@@ -102,14 +102,16 @@ class ScaleEvidence:
     reach: float
 
     @classmethod
-    def of_samples(cls, samples, reach_of_long_side):
-        """Evidence of `samples` (H,W), NaN where none."""
+    def of_samples(cls, samples, reach_of_long_side, dist=None):
+        """Evidence of `samples` (H,W), NaN where none. dist: the distance of each pixel to the
+        nearest sample (`confidence.sample_distance`), when the caller has it."""
         from magp_ros.engine.confidence import sample_distance
 
         have = np.isfinite(samples)
         if not have.any():
             return cls("none", 0, 0.0)
-        near = sample_distance(have) <= reach_of_long_side * max(have.shape)
+        dist = sample_distance(have) if dist is None else dist
+        near = dist <= reach_of_long_side * max(have.shape)
         return cls("samples", int(have.sum()), float(near.mean()))
 
     def supports_scale(self, tuning):

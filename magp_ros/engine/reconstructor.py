@@ -273,8 +273,9 @@ class Reconstructor:
                 st.net["depth"][i] = prior_at_sample_scale(mono, st.net["depth"][i], samples)
                 samples = np.zeros_like(samples)        # its confidence: the prior's shape whole
             else:
-                st.net["depth"][i] = monocular_away_from_samples(mono, st.net["depth"][i], samples)
-            st.net["conf"][i] = composed_confidence(samples)
+                st.net["depth"][i] = monocular_away_from_samples(mono, st.net["depth"][i], samples,
+                                                                 st.sample_distance(i))
+            st.net["conf"][i] = composed_confidence(samples, st.sample_distance(i) if samples.any() else None)
         st.ran.append("compose")
 
     def _stage_images_only_scale(self, st):
@@ -320,7 +321,8 @@ class Reconstructor:
             if not metric_scene or i not in st.rig_points:
                 st.evidence.append(ScaleEvidence("none", 0, 0.0))
                 continue
-            st.evidence.append(ScaleEvidence.of_samples(st.rig_points[i][0], self.tuning.samples_reach[1]))
+            st.evidence.append(ScaleEvidence.of_samples(st.rig_points[i][0], self.tuning.samples_reach[1],
+                                                        st.sample_distance(i)))
         st.reliable = np.array([e.supports_scale(self.tuning) for e in st.evidence])
         unsure = np.float32(1.0 / (1.0 - self.tuning.prior_accuracy))   # the confidence of a shape without its scale
         for i in np.flatnonzero(~st.reliable):
@@ -564,9 +566,20 @@ class _Work:
     result: Reconstruction = None
     ran: list = field(default_factory=lambda: ["metric_unit"])
 
+    _sample_dist: dict = field(default_factory=dict)
+
     @property
     def v(self):
         return len(self.images)
+
+    def sample_distance(self, i):
+        """Distance (H,W) of each pixel of view i to its nearest rig sample, found once a call
+        (the rig points do not change after the passes that make them)."""
+        if i not in self._sample_dist:
+            from magp_ros.engine.confidence import sample_distance
+
+            self._sample_dist[i] = sample_distance(np.isfinite(self.rig_points[i][0]))
+        return self._sample_dist[i]
 
     @property
     def given(self):
