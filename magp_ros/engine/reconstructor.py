@@ -218,7 +218,7 @@ class Reconstructor:
         st.ran.append("rig_depth")
 
     def _stage_network(self, st):
-        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size)
+        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size, st.prior_cache)
         st.first = st.net
         st.K_out, st.T_out, st.ref = st.net["K"], st.net["cam_to_world"], st.net["ref"]
         # the views without depth whose samples are sparse or absent (the shape prior's)
@@ -245,7 +245,7 @@ class Reconstructor:
             return
         st.rig_points.update(extra)
         st.D_in = [extra[i][0] if i in extra else d for i, d in enumerate(st.D_in)]
-        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size)
+        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size, st.prior_cache)
         # the evidence the inputs carried, not the pass's
         st.net["K"], st.net["cam_to_world"], st.net["scale_mode"] = st.K_out, st.T_out, st.first["scale_mode"]
         st.second_pass = True
@@ -345,10 +345,10 @@ class Reconstructor:
             pose_matches=st.matched, given=st.given, scale_reliable=st.reliable,
             scale_evidence=tuple(st.evidence), plan=st.plan, stages=tuple(st.ran))
 
-    def _infer(self, images, K_in, T_in, D_in, size):
+    def _infer(self, images, K_in, T_in, D_in, size, prior_cache=None):
         """One network pass at the model's resolution, brought back to the input resolution:
         depth, confidence, K and cam_to_world (given ones kept), tokens, scale; lengths in the
-        unit T_in and D_in are in."""
+        unit T_in and D_in are in. prior_cache: a dict kept between the passes of one call."""
         h0, w0 = size
         v = len(images)
         w, h = self.model_size(w0 / h0)
@@ -362,13 +362,21 @@ class Reconstructor:
         Pm = np.zeros((v, h, w), np.float32)
         Qm = np.zeros((v, h, w), np.float32)
         full = []
+        # a view's depth that is the same array as in an earlier pass of this call (the second
+        # pass) has the same priors: found once (prior_cache: view -> (depth, model-resolution
+        # depth, prior, distance, full-resolution prior or None))
+        cache = {} if prior_cache is None else prior_cache
         for i, d in enumerate(D_in):
             if d is not None:
-                Dm[i] = depth_to_model(d, w, h)
+                hit = cache.get(i)
+                if hit is None or hit[0] is not d:
+                    dm = depth_to_model(d, w, h)
+                    hit = cache[i] = [d, dm, *depth_prior(dm), None]
+                Dm[i] = hit[1]
                 # the network sees the prior completed at its own resolution, as in training;
                 # the output is built on the prior completed at the input resolution, from
                 # every measurement
-                pm, qm = depth_prior(Dm[i])
+                pm, qm = hit[2], hit[3]
                 if pm is not None:
                     Pm[i], Qm[i] = pm, qm
                     full.append(i)
@@ -377,7 +385,11 @@ class Reconstructor:
         # a core free. With one model thread, as magp_node runs it, a 2-view 640x480 RGB-D call
         # takes 50 ms instead of 57; with a thread on every core the helper only stalls the
         # network's OpenMP team (46 -> 53 ms), so then they are filled after it
-        fill_full = lambda: {i: depth_prior(D_in[i])[0] for i in full}  # noqa: E731
+        def fill_full():
+            for i in full:
+                if cache[i][4] is None:
+                    cache[i][4] = depth_prior(D_in[i])[0]
+            return {i: cache[i][4] for i in full}
         pending = None
         if full and torch.get_num_threads() < (os.cpu_count() or 1):
             pending = self._prior_pool().submit(fill_full)
@@ -550,6 +562,7 @@ class _Work:
     D_in: list = None
     rig_points: dict = field(default_factory=dict)   # view -> (depth (H,W), sample count)
     tri_cache: dict = field(default_factory=dict)    # features and greys, shared by both rig passes
+    prior_cache: dict = field(default_factory=dict)  # depth priors, shared by both network passes
     net: dict = None
     first: dict = None
     K_out: np.ndarray = None

@@ -83,7 +83,7 @@ def grow(grey_i, grey_j, K_i, K_j, T_i, T_j, uv, z):
         k = zn.argmax(1)
         rb = zn[np.arange(len(fm)), k]
         # each cell's best row, then its depth a little nearer and farther on the same plane
-        first = np.r_[0, np.flatnonzero(np.diff(fm)) + 1]
+        first = np.concatenate(([0], np.flatnonzero(np.diff(fm)) + 1))
         pick = np.lexsort((-rb, fm))[first]
         best, zb, nb_ = rb[pick], zc[pick, k[pick]], nrm[fm[pick], k[pick]]
         zr = zb[:, None] * np.array(refine)

@@ -40,7 +40,7 @@ def features(rgb, nfeatures=TUNING.tri_n_features, layers=TUNING.tri_sift_layers
     kp, desc = sift.detectAndCompute(grey, None)
     if desc is None or len(kp) == 0:
         return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
-    pts = np.array([k.pt for k in kp], np.float64)
+    pts = cv2.KeyPoint_convert(kp).astype(np.float64)    # (the float32 positions, as k.pt has them)
     pts = (pts + 0.5) / f - 0.5                 # back to input pixel centres
     desc = np.sqrt(desc / np.maximum(desc.sum(1, keepdims=True), 1e-9)).astype(np.float32)  # RootSIFT
     return pts, desc
