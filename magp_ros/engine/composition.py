@@ -31,12 +31,14 @@ def local_scale_field(mono, full, samples):
     return cv2.resize(field, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
-def monocular_away_from_samples(mono, full, samples):
+def monocular_away_from_samples(mono, full, samples, dist=None):
     """Depth (H,W) from `full` (a pass given sparse samples, bool (H,W)) and the monocular
     depth `mono` scaled to the samples by `local_scale_field`: near the samples `full`, which
     keeps them; farther out, where `full` can only extrapolate the nearest samples, the scaled
-    monocular depth; a linear blend in log depth between TUNING.samples_reach's two distances."""
+    monocular depth; a linear blend in log depth between TUNING.samples_reach's two distances.
+    dist: sample_distance(samples), when the caller has it."""
     near, far = (r * max(mono.shape) for r in TUNING.samples_reach)
-    wm = np.clip((sample_distance(samples) - near) / (far - near), 0.0, 1.0)
+    dist = sample_distance(samples) if dist is None else dist
+    wm = np.clip((dist - near) / (far - near), 0.0, 1.0)
     log_mono = np.log(np.maximum(mono, 1e-12)) + local_scale_field(mono, full, samples)
     return np.exp((1 - wm) * np.log(np.maximum(full, 1e-12)) + wm * log_mono).astype(np.float32)
