@@ -312,13 +312,12 @@ class Reconstructor:
         # posed view without depth has the rig's samples, enough of them reaching over enough
         # of the image (beyond their reach the scale is extrapolated); anything else has no
         # metric evidence of its own.
-        metric_scene = st.given["depth"].any() or st.given["pose"].sum() >= 2
         st.evidence = []
         for i in range(st.v):
             if st.D_given[i] is not None:
                 st.evidence.append(ScaleEvidence("depth", int(np.isfinite(st.D_given[i]).sum()), 1.0))
                 continue
-            if not metric_scene or i not in st.rig_points:
+            if not st.metric_scene or i not in st.rig_points:
                 st.evidence.append(ScaleEvidence("none", 0, 0.0))
                 continue
             st.evidence.append(ScaleEvidence.of_samples(st.rig_points[i][0], self.tuning.samples_reach[1],
@@ -605,7 +604,12 @@ class _Work:
         return i in self.rig_points and self.rig_points[i][1] >= TUNING.fill_sparse_fraction * h0 * w0
 
     @property
-    def images_alone_twice(self):
-        """A second pass ran on poses matched from images alone (fewer than 2 posed views, no depth)."""
+    def metric_scene(self):
+        """Some given input carries metres: a depth view, or two posed views (a baseline)."""
         given = self.given
-        return self.second_pass and not (given["pose"].sum() >= 2 or given["depth"].any())
+        return bool(given["depth"].any() or given["pose"].sum() >= 2)
+
+    @property
+    def images_alone_twice(self):
+        """A second pass ran on poses matched from images alone (no metric input)."""
+        return self.second_pass and not self.metric_scene

@@ -79,16 +79,15 @@ def _abs(pred, gt):
 def _sgbm(s):
     """SGBM depth (H,W) of view 0 of a rectified pair (view 1 to its right), NaN where invalid,
     or None. A principal point offset between the views (Middlebury's doffs) is allowed."""
-    from magp_ros.training.eval import rotation_angle_deg, sgbm_depth
+    from magp_ros.training.baselines import rectified_pair, sgbm_depth
 
     K0, K1 = s["K"][0], s["K"][1]
-    T0, T1 = s["cam_to_world"][0], s["cam_to_world"][1]
-    off = T0[:3, :3].T @ (T1[:3, 3] - T0[:3, 3])
-    if (rotation_angle_deg(T0[:3, :3].T @ T1[:3, :3]) > 0.05 or off[0] <= 0
-            or np.hypot(off[1], off[2]) > 0.01 * off[0] or abs(K0[0, 0] - K1[0, 0]) > 1e-3 * K0[0, 0]
-            or abs(K0[1, 2] - K1[1, 2]) > 0.5):
+    same_cx = K1.copy()
+    same_cx[0, 2] = K0[0, 2]                       # the pair's disparity offset is corrected below
+    ok, b, right = rectified_pair(K0, same_cx, s["cam_to_world"][0], s["cam_to_world"][1])
+    if not ok or not right:
         return None
-    f, b, doffs = K0[0, 0], float(off[0]), float(K1[0, 2] - K0[0, 2])
+    f, doffs = K0[0, 0], float(K1[0, 2] - K0[0, 2])
     d = sgbm_depth(s["images"][0], s["images"][1], f, b, min_depth=0.25)
     if doffs:
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -104,21 +103,18 @@ def _points_one_factor(out, s):
     from magp_ros.engine.geometry import backproject
 
     T0inv = np.linalg.inv(s["cam_to_world"][0])
-    ok, err, dist, pred_d, gt_d = [], [], [], [], []
+    pairs, pred_d, gt_d = [], [], []
     for v in range(len(s["images"])):
         gt = s["depth"][v]
         m = _valid(gt) & np.isfinite(out.depth[v])
         Tv = T0inv @ s["cam_to_world"][v]                          # view v in camera 0's frame
         P = backproject(np.where(m, gt, 0.0), s["K"][v], Tv, np.float64)[m]
-        Q = out.points[v][m].astype(np.float64)
-        ok.append((P, Q, Tv[:3, 3], out.cam_to_world[v][:3, 3]))
+        pairs.append((P, out.points[v][m].astype(np.float64), Tv[:3, 3]))
         pred_d.append(out.depth[v][m])
         gt_d.append(gt[m])
     k = float(np.median(np.concatenate(gt_d)) / np.median(np.concatenate(pred_d)))
-    for P, Q, c, _ in ok:
-        err.append(np.linalg.norm(k * Q - P, axis=1))
-        dist.append(np.linalg.norm(P - c, axis=1))
-    e, r = np.concatenate(err), np.concatenate(dist)
+    e = np.concatenate([np.linalg.norm(k * Q - P, axis=1) for P, Q, _ in pairs])
+    r = np.concatenate([np.linalg.norm(P - c, axis=1) for P, _, c in pairs])
     return float(np.mean(e / r < 0.25))
 
 
