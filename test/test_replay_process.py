@@ -358,3 +358,21 @@ def test_a_worker_that_exits_is_named_by_its_exit_status():
     finally:
         watch.stop()
         workers.kill(ex)
+
+
+def test_a_dead_workers_code_is_read_while_another_thread_reaps_it():
+    # The executor's manager thread joins its dead workers while the watch reads their codes:
+    # the loser of the two waitpid calls finds no child and, for a moment, no code either. A
+    # replay then reported a killed worker without saying how it died.
+    import multiprocessing
+    import threading
+    from magp_ros.replay import workers
+    p = multiprocessing.get_context('spawn').Process(target=time.sleep, args=(60,))
+    p.start()
+    os.kill(p.pid, signal.SIGKILL)
+    _, status = os.waitpid(p.pid, 0)    # the other thread's waitpid wins the race...
+    assert p.exitcode is None           # ...so this one sees neither a child nor a code
+    # ...and records the code a moment later
+    threading.Timer(0.1, setattr, (p._popen, 'returncode', os.waitstatus_to_exitcode(status))
+                    ).start()
+    assert workers._exitcode(p) == -signal.SIGKILL

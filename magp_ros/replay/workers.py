@@ -18,6 +18,7 @@ import collections
 import concurrent.futures
 import dataclasses
 import multiprocessing
+import multiprocessing.connection
 import os
 import signal
 import threading
@@ -123,6 +124,23 @@ def _stop_workers(executor, timeout):
         writer.close()
 
 
+def _exitcode(process, timeout=1.0):
+    """`process.exitcode`, waiting up to `timeout` s for the code of a process already dead.
+    Two threads reaping one child race: the executor's manager joins its workers, and the
+    thread whose waitpid loses sees no child and reads None until the winner records the code."""
+    deadline = time.monotonic() + timeout
+    while True:
+        code = process.exitcode
+        if code is not None or time.monotonic() > deadline:
+            return code
+        try:
+            if not multiprocessing.connection.wait([process.sentinel], 0):
+                return None     # still running
+        except (OSError, ValueError):   # closed: nothing more to learn
+            return None
+        time.sleep(0.01)
+
+
 def kill(executor, timeout=10.0):
     """Stop a ProcessPoolExecutor's workers now, so that the interpreter can still exit (Python's
     exit joins the manager thread; a replay interrupted with Ctrl-C hung there in CI)."""
@@ -175,7 +193,8 @@ class DeathWatch:
         else any: workers the executor stopped after another's death end by SIGTERM, named
         only when nothing else is."""
         codes = [c for c in (self._dead if self._dead is not None else
-                             [p.exitcode for p in list(self._seen.values())]) if c not in (None, 0)]
+                             [_exitcode(p) for p in list(self._seen.values())])
+                 if c not in (None, 0)]
         first = [c for c in codes if c != -signal.SIGTERM] or codes
         if not first:
             return ''
