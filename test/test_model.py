@@ -61,25 +61,48 @@ def test_upsample_at_pixels_equals_bilinear_interpolation():
         np.testing.assert_allclose(upsample_at(a, ys, xs, h0, w0), full[ys, xs], rtol=0, atol=1e-4)
 
 
-def test_depth_camera_holes_filled_at_the_holes_only_match_the_full_image_path(monkeypatch):
+def _holey_depth_scene():
     import numpy as np
-    from magp_ros.engine import reconstructor as R
     from magp_ros.training.synth import sample_views, simulate_depth_sensor
     s = sample_views(seed=11, n_views=2, width=320, height=240, kind='tabletop')
     rng = np.random.default_rng(0)
     D = [simulate_depth_sensor(s['depth'][i], s['rgb'][i], rng, 'realistic', normal=s['normal'][i],
                                K=s['K'][i]) for i in range(2)]
+    return s, D
+
+
+def test_rig_depth_with_few_holes_corrected_at_the_holes_only_matches_the_full_image_path():
+    # (depth a posed RGB view carries in from a depth view: the network corrects its fill)
+    import dataclasses
+    import numpy as np
+    from magp_ros.engine import reconstructor as R
+    s, D = _holey_depth_scene()
     rec = R.Reconstructor(num_threads=1)
     assert 0 < np.mean(~np.isfinite(D[0])) < rec.tuning.holes_at_pixels
-    args = dict(K=list(s['K']), cam_to_world=list(s['cam_to_world']), depth=D, points=False)
-    at_holes = rec(list(s['rgb']), **args)
-    import dataclasses
-    rec.tuning = dataclasses.replace(rec.tuning, holes_at_pixels=0.0)   # every view through the full path
-    full = rec(list(s['rgb']), **args)
+    args = (list(s['rgb']), list(s['K']), list(s['cam_to_world']), D, D[0].shape)
+    with torch.inference_mode():
+        at_holes = rec._infer(*args)
+        rec.tuning = dataclasses.replace(rec.tuning, holes_at_pixels=0.0)   # every view through the full path
+        full = rec._infer(*args)
     np.testing.assert_allclose(at_holes['depth'], full['depth'], rtol=2e-6)
     for i in range(2):
         given = np.isfinite(D[i])
         assert np.array_equal(at_holes['depth'][i][given], D[i][given])
+        assert not np.array_equal(at_holes['depth'][i][~given], R.depth_prior(D[i])[0][~given])
+
+
+def test_a_view_given_depth_returns_it_completed_by_the_fill():
+    # holes and sparse samples alike: the network's correction of the fill did not earn its
+    # place on scenes it was not trained on (doc/ablation.md)
+    import numpy as np
+    from magp_ros.engine import reconstructor as R
+    s, D = _holey_depth_scene()
+    rng = np.random.default_rng(1)
+    D[1] = np.where(rng.random(D[1].shape) < 0.03, s['depth'][1], np.nan).astype(np.float32)
+    out = R.Reconstructor(num_threads=1)(list(s['rgb']), K=list(s['K']), cam_to_world=list(s['cam_to_world']),
+                                         depth=D, points=False)
+    for i in range(2):
+        np.testing.assert_allclose(out.depth[i], R.depth_prior(D[i])[0], rtol=1e-6)
 
 
 def test_backproject_equals_the_pinhole_definition():

@@ -404,7 +404,8 @@ class DPTHead(nn.Module):
     """DPT-style dense head: tapped token layers reassembled into maps and fused coarse to
     fine, then refined at full resolution with the colour image and the depth prior (filled
     input depth or plane-sweep estimate). Predicts a log-depth correction to the prior, so given
-    depth passes through at pixel precision, and a confidence."""
+    depth passes through at pixel precision, and a confidence. (The Reconstructor applies the
+    correction to the rig's samples only; a view given depth keeps its prior.)"""
 
     def __init__(self, cfg, n_taps):
         super().__init__()

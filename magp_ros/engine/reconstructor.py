@@ -218,7 +218,7 @@ class Reconstructor:
         st.ran.append("rig_depth")
 
     def _stage_network(self, st):
-        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size, st.prior_cache)
+        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size, st.prior_cache, st.depth_views)
         st.first = st.net
         st.K_out, st.T_out, st.ref = st.net["K"], st.net["cam_to_world"], st.net["ref"]
         # the views without depth whose samples are sparse or absent (the shape prior's)
@@ -245,7 +245,7 @@ class Reconstructor:
             return
         st.rig_points.update(extra)
         st.D_in = [extra[i][0] if i in extra else d for i, d in enumerate(st.D_in)]
-        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size, st.prior_cache)
+        st.net = self._infer(st.images, st.K_in, st.T_in, st.D_in, st.size, st.prior_cache, st.depth_views)
         # the evidence the inputs carried, not the pass's
         st.net["K"], st.net["cam_to_world"], st.net["scale_mode"] = st.K_out, st.T_out, st.first["scale_mode"]
         st.second_pass = True
@@ -343,10 +343,12 @@ class Reconstructor:
             pose_matches=st.matched, given=st.given, scale_reliable=st.reliable,
             scale_evidence=tuple(st.evidence), plan=st.plan, stages=tuple(st.ran))
 
-    def _infer(self, images, K_in, T_in, D_in, size, prior_cache=None):
+    def _infer(self, images, K_in, T_in, D_in, size, prior_cache=None, as_filled=()):
         """One network pass at the model's resolution, brought back to the input resolution:
         depth, confidence, K and cam_to_world (given ones kept), tokens, scale; lengths in the
-        unit T_in and D_in are in. prior_cache: a dict kept between the passes of one call."""
+        unit T_in and D_in are in. prior_cache: a dict kept between the passes of one call.
+        as_filled: views whose depth is their depth input completed by the fill, without the
+        network's correction (given depth: doc/ablation.md)."""
         h0, w0 = size
         v = len(images)
         w, h = self.model_size(w0 / h0)
@@ -418,12 +420,16 @@ class Reconstructor:
         dense = [n == 0 for n in n_holes]
         # views with a few holes (a depth camera's) get the correction at their holes only:
         # the rest of the view is the given depth
-        few = [priors[i] is not None and 0 < n_holes[i] <= self.tuning.holes_at_pixels * h0 * w0 for i in range(v)]
-        rest = [i for i in range(v) if not (dense[i] or few[i])]
+        filled = [i in as_filled and priors[i] is not None for i in range(v)]
+        few = [priors[i] is not None and not filled[i] and 0 < n_holes[i] <= self.tuning.holes_at_pixels * h0 * w0
+               for i in range(v)]
+        rest = [i for i in range(v) if not (dense[i] or few[i] or filled[i])]
         depth_out = np.empty((v, h0, w0), np.float32)
         for i in range(v):
             if dense[i] or few[i]:
                 depth_out[i] = D_in[i]
+            elif filled[i]:
+                depth_out[i] = priors[i]
             if few[i]:
                 idx = np.flatnonzero(holes[i])          # (2x faster than a 2-D nonzero)
                 ys, xs = np.divmod(idx, w0)
@@ -602,6 +608,11 @@ class _Work:
         """View i's rig samples are dense (a stereo pair's or a depth view's carried in)."""
         h0, w0 = self.size
         return i in self.rig_points and self.rig_points[i][1] >= TUNING.fill_sparse_fraction * h0 * w0
+
+    @property
+    def depth_views(self):
+        """Views given depth."""
+        return {i for i, d in enumerate(self.D_given) if d is not None}
 
     @property
     def metric_scene(self):

@@ -1,7 +1,9 @@
 """Depth prior: the given (sparse or holey) depth completed into a dense map, before the network.
 
-The DPT head predicts a log-depth correction to this prior, so the prior sets the floor the
-network has to beat. Two fills, chosen by how much of the view is measured:
+A view given depth returns this prior as its depth (the network's correction of it did not
+earn its place off the training renderer: doc/ablation.md); for the rig's samples
+(triangulated, stereo-matched, carried from a depth view) the DPT head predicts a log-depth
+correction to it. Two fills, chosen by how much of the view is measured:
 
 - sparse input (random points, LiDAR lines; valid < `TUNING.fill_sparse_fraction`): piecewise-linear
   interpolation of *inverse* depth over a Delaunay triangulation of the samples. Inverse depth
