@@ -97,9 +97,6 @@ def depth_to_model(d, w, h):
     return out
 
 
-                             # from a sample, the monocular depth alone from this one
-
-
 class Reconstructor:
     """MAGP inference on numpy arrays. `weights`: path, None (shipped) or 'random' (untrained,
     for development only). `triangulate`: give views that have a camera but no depth the
@@ -200,12 +197,36 @@ class Reconstructor:
             getattr(self, "_stage_" + stage)(st)
         return check_finite(st.result)
 
+    def _start_shape_prior(self, st):
+        # The shape prior reads the images alone, so it can run on the helper thread while the
+        # rig's depth is found, when the network leaves a core free (as for the full-resolution
+        # priors). Started for the views it will most likely serve: those without depth outside
+        # a stereo pair (a pair's views get dense depth from matching); `_stage_shape_prior`
+        # computes any others.
+        if "shape_prior" not in st.plan.stages or torch.get_num_threads() >= (os.cpu_count() or 1):
+            return
+        from magp_ros.engine.rig.stereo import side_by_side
+
+        T = st.T_given
+        paired = {a for a in range(st.v) for b in range(st.v) if a != b and T[a] is not None and T[b] is not None
+                  and (side_by_side(T[a], T[b]) or side_by_side(T[b], T[a]))}
+        views = [i for i in range(st.v) if st.D_given[i] is None and i not in paired]
+        if views:
+            st.early_shape = (views, self._prior_pool().submit(self._relative_depth, [st.images[i] for i in views]))
+
+    def _relative_depth(self, images):
+        from magp_ros.engine.mono import relative_depth
+
+        with torch.inference_mode():        # (thread-local: the helper thread's own)
+            return relative_depth(self.mono, images)
+
     def _stage_metric_unit(self, st):
         # everything below runs in a unit measured from the metric inputs, with translations
         # rounded to a fine grid of it: scaling the given translations and depths by any alpha
         # then gives the same numbers to work on, so every threshold (feature checks, the plane
         # sweep, bf16 rounding) decides the same way and f(I, K, R, a t, a D) = a f(I, K, R, t, D)
         # holds to float precision, not only approximately
+        self._start_shape_prior(st)
         st.unit = metric_unit(st.T_given, st.D_given)
         st.T_in = [None if t is None else in_unit(t, st.unit) for t in st.T_given]
         # (depth: float64 division, then float32; the caller's own float32 rounding of a scaled
@@ -226,7 +247,7 @@ class Reconstructor:
         st.ran.append("network")
 
     def _stage_shape_prior(self, st):
-        st.shape = self._monocular_shape(st.images, st.net["depth"], st.sparse)
+        st.shape = self._monocular_shape(st.images, st.net["depth"], st.sparse, st.early_shape)
         st.ran.append("shape_prior")
 
     def _stage_match_poses(self, st):
@@ -460,15 +481,20 @@ class Reconstructor:
         return {"depth": depth_out, "conf": conf, "K": K_out, "cam_to_world": T_out, "ref": ref,
                 "tokens": out["tokens"].float()[0].cpu().numpy(), "scale": s, "scale_mode": int(out["scale_mode"][0])}
 
-    def _monocular_shape(self, images, depth, views):
+    def _monocular_shape(self, images, depth, views, early=None):
         """{view: depth (H,W)} for `views`: the shape prior's (`magp_ros.engine.mono`) at the median
-        of the network's depth `depth` (V,H,W), its guess of the unit; {} without a shape prior."""
+        of the network's depth `depth` (V,H,W), its guess of the unit; {} without a shape prior.
+        early: (views, future of their relative depths) started before, or None."""
         if self.mono is None or not views:
             return {}
-        from magp_ros.engine.mono import relative_depth
-
-        rel = relative_depth(self.mono, [images[i] for i in views])
-        return {i: rel[k] * np.float32(np.median(depth[i])) for k, i in enumerate(views)}
+        got = {}
+        if early is not None:
+            ready = early[1].result()
+            got = {i: ready[k] for k, i in enumerate(early[0])}
+        rest = [i for i in views if i not in got]
+        if rest:
+            got.update(zip(rest, self._relative_depth([images[i] for i in rest])))
+        return {i: got[i] * np.float32(np.median(depth[i])) for i in views}
 
     @staticmethod
     def _poses_from_matches(images, K_in, T_in, D, K_out, T_out, ref):
@@ -574,6 +600,7 @@ class _Work:
     ref: int = 0
     sparse: list = field(default_factory=list)
     shape: dict = field(default_factory=dict)
+    early_shape: tuple = None                        # (views, future): the shape prior started early
     matched: dict = field(default_factory=dict)
     second_pass: bool = False
     depth_out: np.ndarray = None
