@@ -36,6 +36,13 @@ import _benchutil as bu  # noqa: E402
 HERE = os.path.abspath(__file__)
 ROOT = os.path.dirname(os.path.dirname(HERE))
 CAMERAS = ['cam0', 'cam1']
+# --rig: (views, the synthetic rig drawn, cameras that publish depth; None: --depth-cameras)
+RIGS = {
+    'rgbd': (2, None, None),                 # two RGB-D cameras (the default)
+    'stereo': (2, 'stereo', ()),             # a posed RGB stereo pair
+    'head_wrist': (2, 'head+wrist', ()),     # posed head + wrist RGB
+    'rgb3': (3, 'ring', ()),                 # three posed RGB cameras
+}
 STAGES = ('arrival', 'sync', 'queue', 'decode', 'model', 'backproject', 'serialise', 'publish')
 MS = 1_000_000
 
@@ -61,16 +68,30 @@ def node_command():
     return [sys.executable, '-m', 'magp_ros.node']
 
 
-def scene(width, height):
+def scene(width, height, rig='rgbd'):
+    """The rig's held scene: seed 1's tabletop for RGB-D, else the first tabletop seed that
+    draws the rig (the same scene whatever the image size)."""
     from magp_ros.training.synth import sample_views
-    return sample_views(seed=1, n_views=2, width=width, height=height, kind='tabletop')
+    views, want, _ = RIGS[rig]
+    if want is None:
+        return sample_views(seed=1, n_views=views, width=width, height=height, kind='tabletop')
+    for seed in range(1, 200):
+        if sample_views(seed, views, 16, 12, 'tabletop')['rig'] == want:
+            s = sample_views(seed, views, width, height, 'tabletop')
+            assert s['rig'] == want, (seed, s['rig'])
+            return s
+    raise RuntimeError(f'no tabletop seed below 200 draws a {want} rig')
+
+
+def cameras(rig):
+    return [f'cam{i}' for i in range(RIGS[rig][0])]
 
 
 def params_yaml(path, s, args):
     import msg_adapters as ma
-    lines = ['/**:', '  ros__parameters:', f'    cameras: [{", ".join(CAMERAS)}]',
+    lines = ['/**:', '  ros__parameters:', f'    cameras: [{", ".join(args.cameras)}]',
              f'    min_frame_period: {args.min_frame_period}', '    extrinsics:']
-    for cam, T in zip(CAMERAS, s['cam_to_world']):
+    for cam, T in zip(args.cameras, s['cam_to_world']):
         q = ma.rotation_to_quaternion(T[:3, :3])
         vals = [float(v) for v in T[:3, 3]] + [float(v) for v in q]
         lines.append(f'      {cam}: [{", ".join(repr(v) for v in vals)}]')
@@ -94,11 +115,11 @@ def cameras_main(args):
     import msg_adapters as ma
 
     w, h = args.size
-    s = scene(w, h)
+    s = scene(w, h, args.rig)
     rclpy.init()
     node = rclpy.create_node('magp_bench_cameras')
     msgs, pubs = {}, {}
-    for i, cam in enumerate(CAMERAS):
+    for i, cam in enumerate(args.cameras):
         frame = f'{cam}_optical'
         hd = ma.make_header(0, frame)
         msgs[cam] = [
@@ -120,7 +141,7 @@ def cameras_main(args):
     nxt = time.monotonic()
     while time.monotonic() < t_end:
         base = time.time_ns()
-        for i, cam in enumerate(CAMERAS):
+        for i, cam in enumerate(args.cameras):
             if i:
                 time.sleep(0.003)
             stamp = ma.ns_to_stamp(base + i * 3 * MS)
@@ -263,7 +284,7 @@ def bench(args):
     tmp = tempfile.mkdtemp(prefix='magp_bench_node_')
     w, h = args.size
     params = os.path.join(tmp, 'params.yaml')
-    params_yaml(params, scene(w, h), args)
+    params_yaml(params, scene(w, h, args.rig), args)
     log_path = os.path.join(tmp, 'magp_node.log')
     node_log = open(log_path, 'wb')
     node = subprocess.Popen(node_command() + ['--ros-args', '--params-file', params], env=env,
@@ -279,7 +300,8 @@ def bench(args):
         total = args.warmup + args.seconds
         cams = subprocess.Popen([sys.executable, HERE, '--cameras-process', '--seconds',
                                  str(total), '--rate', str(args.rate), '--size',
-                                 f'{w}x{h}', '--depth-cameras', ','.join(args.depth_cameras)],
+                                 f'{w}x{h}', '--rig', args.rig,
+                                 '--depth-cameras', ','.join(args.depth_cameras)],
                                 env=env, stdout=subprocess.PIPE, text=True)
         if cams.stdout.readline().strip() != 'READY':
             raise RuntimeError('camera process failed to start')
@@ -334,8 +356,8 @@ def bench(args):
     load_label = bu.load_label(load_before if load_before['other_cores_busy'] >= load_after[
         'other_cores_busy'] else load_after)
     F = bu.figure
-    kinds = ['RGB-D' if c in args.depth_cameras else 'RGB' for c in CAMERAS]
-    cfg = (f'{len(CAMERAS)} cameras {w}x{h} RGB-D' if all(k == 'RGB-D' for k in kinds) else
+    kinds = ['RGB-D' if c in args.depth_cameras else 'RGB' for c in args.cameras]
+    cfg = (f'{len(args.cameras)} cameras {w}x{h} RGB-D' if all(k == 'RGB-D' for k in kinds) else
            f'cameras {w}x{h} {" + ".join(kinds)}') + f' in at {args.rate:g} Hz'
     figures = [
         F(f'target: sustained output rate ({cfg})', round(rate, 2), 'Hz', '>= 10', rate >= 10),
@@ -354,6 +376,8 @@ def bench(args):
           note=f'{len(pts)} sets in {seconds:.1f} s'),
         F('target: node stamp -> publish p50 (diagnostics)', node_p50, 'ms', '<= 70',
           node_p50 is not None and node_p50 <= 70),
+        F('input sets published', round(len(pts) / max(1.0, seconds * args.rate), 3), '',
+          note=f'{len(pts)} of {seconds * args.rate:.0f} sets in'),
         F('magp/points stamp -> received p50 / p95',
           None if not lat_points else f'{pct(lat_points, 50):.1f} / {pct(lat_points, 95):.1f}',
           'ms', note=f'{int(np.median([n for _, _, n in pts])) if pts else 0} points per cloud'),
@@ -371,13 +395,16 @@ def bench(args):
         'load': {'before': load_before, 'after': load_after},
         'machine': bu.machine_info(),
         'details': {
-            'config': {'cameras': CAMERAS, 'depth_cameras': args.depth_cameras,
+            'config': {'rig': args.rig, 'cameras': args.cameras, 'depth_cameras': args.depth_cameras,
                        'size': [w, h], 'rate_hz': args.rate,
                        'seconds': args.seconds, 'warmup_s': args.warmup,
                        'min_frame_period': args.min_frame_period, 'shm_profile': args.shm,
                        'weights': args.weights or 'shipped', 'threads': args.threads or 'default'},
             'frames_sent': cam_report.get('frames_sent'),
             'outputs_in_window': len(pts),
+            'published_share': len(pts) / (seconds * args.rate) if seconds > 0 else 0.0,
+            'latency_poses_p50_p95_ms': [p50, p95],
+            'cpu_mean_percent': float(np.mean(cpu)) if cpu else None,
             'latency_poses_ms': bu.stats_ms([x / 1e3 for x in lat_poses]) if lat_poses else None,
             'latency_points_ms': bu.stats_ms([x / 1e3 for x in lat_points]) if lat_points else None,
             'node_latency_ms': {'p50': node_p50, 'p95': node_p95},
@@ -423,19 +450,29 @@ def main():
     ap.add_argument('--shm', action=argparse.BooleanOptionalAction, default=True,
                     help='all three processes use config/fastdds_shm.xml, the profile the '
                          'README recommends for images (--no-shm: Fast DDS defaults)')
-    ap.add_argument('--depth-cameras', default=','.join(CAMERAS),
-                    help=f'cameras that publish depth, comma-separated (default: all of '
-                         f'{",".join(CAMERAS)}; e.g. {CAMERAS[0]} for an RGB-D head and an RGB '
-                         f'wrist, "" for RGB only); the rest publish image and camera info only')
+    ap.add_argument('--rig', choices=sorted(RIGS), default='rgbd',
+                    help='rgbd: two RGB-D cameras; stereo: a posed RGB stereo pair; head_wrist: '
+                         'posed head + wrist RGB; rgb3: three posed RGB cameras (RGB rigs '
+                         'publish image and camera info only)')
+    ap.add_argument('--depth-cameras', default=None,
+                    help=f'with --rig rgbd: cameras that publish depth, comma-separated (default: '
+                         f'all of {",".join(CAMERAS)}; e.g. {CAMERAS[0]} for an RGB-D head and an '
+                         f'RGB wrist, "" for RGB only); the rest publish image and camera info only')
     ap.add_argument('--quick', action='store_true', help='short run (smoke test)')
     ap.add_argument('--json', help='write the results here')
     ap.add_argument('--cameras-process', action='store_true', help=argparse.SUPPRESS)
     args = ap.parse_args()
     args.size = tuple(int(v) for v in args.size.lower().split('x'))
+    args.cameras = cameras(args.rig)
+    fixed = RIGS[args.rig][2]
+    if fixed is not None and args.depth_cameras and not args.cameras_process:
+        ap.error(f'--depth-cameras is for --rig rgbd; --rig {args.rig} has no depth camera')
+    if args.depth_cameras is None:
+        args.depth_cameras = ','.join(args.cameras if fixed is None else fixed)
     args.depth_cameras = [c for c in args.depth_cameras.split(',') if c]
-    unknown = sorted(set(args.depth_cameras) - set(CAMERAS))
+    unknown = sorted(set(args.depth_cameras) - set(args.cameras))
     if unknown:
-        ap.error(f'--depth-cameras: {unknown} not in {CAMERAS}')
+        ap.error(f'--depth-cameras: {unknown} not in {args.cameras}')
     if args.cameras_process:
         return cameras_main(args)
     if args.quick:

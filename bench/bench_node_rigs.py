@@ -1,0 +1,117 @@
+"""magp_node per rig: the highest camera rate each rig sustains, as ros2_benchmark reports it.
+
+    python bench/bench_node_rigs.py [--rigs rgbd,stereo,head_wrist,rgb3] [--size 640x480]
+                                    [--seconds 12] [--quick] [--json out.json]
+
+Each rig runs `bench_node.py`'s graph (magp_node, a camera process, a receiver, over DDS with
+the shared-memory profile) on its held synthetic scene. First flat out (the cameras faster
+than the node can go), which bounds the rate; then at that rate on a 0.5 Hz grid, lowered
+until at most 5 % of the input sets go unpublished. Reported per rig: that rate, the
+stamp -> publish latency p50 / p95 there (magp/poses received), the node's CPU share
+(100 % = one core) and its model stage.
+
+The rigs: two RGB-D cameras; a posed RGB stereo pair; posed head + wrist RGB; three posed
+RGB cameras. RGB rigs publish image and camera info only: the node triangulates (or, for the
+stereo pair, matches) their depth on every set.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import types
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _benchutil as bu  # noqa: E402
+import bench_node as bn  # noqa: E402
+
+LABELS = {'rgbd': '2 RGB-D cameras', 'stereo': 'posed RGB stereo pair',
+          'head_wrist': 'posed head + wrist RGB', 'rgb3': '3 posed RGB cameras'}
+# the live-rig targets (Hz sustained with <= 5 % dropped); RGB-D: no slower than before
+TARGETS = {'stereo': 12.0, 'head_wrist': 5.0, 'rgb3': 4.0}
+MAX_DROPPED = 0.05
+FLAT_OUT_HZ = 20.0          # the node's min_frame_period (0.05 s) caps it at 20 sets/s
+
+
+def run(rig, rate, opts):
+    a = types.SimpleNamespace(
+        rig=rig, cameras=bn.cameras(rig), size=opts.size, rate=rate, seconds=opts.seconds,
+        warmup=opts.warmup, weights='', threads=0, queue_depth=0, min_frame_period=0.05,
+        shm=True, quick=False)
+    fixed = bn.RIGS[rig][2]
+    a.depth_cameras = list(a.cameras if fixed is None else fixed)
+    res = bn.bench(a)
+    d = res['details']
+    return {'rate_in': rate, 'published_share': d['published_share'],
+            'out_hz': d['outputs_in_window'] / opts.seconds,
+            'latency_ms': d['latency_poses_p50_p95_ms'], 'cpu_percent': d['cpu_mean_percent'],
+            'model_ms': d['stages_ms_p50'].get('model'), 'load_label': res['load_label']}
+
+
+def sustained(rig, opts, log):
+    """(highest rate with <= 5 % dropped or None, every run)."""
+    runs = [run(rig, FLAT_OUT_HZ, opts)]
+    log(f'{rig}: flat out {runs[0]["out_hz"]:.2f} sets/s')
+    rate = math.floor(min(FLAT_OUT_HZ, runs[0]['out_hz']) * 2) / 2
+    for _ in range(4):
+        if rate < 0.5:
+            break
+        r = run(rig, rate, opts)
+        runs.append(r)
+        log(f'{rig}: {rate:g} Hz in, {r["published_share"]:.1%} published')
+        if r['published_share'] >= 1 - MAX_DROPPED:
+            return r, runs
+        rate = math.floor(rate * min(0.9, r['published_share']) * 2) / 2
+    return None, runs
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--rigs', default='rgbd,stereo,head_wrist,rgb3')
+    ap.add_argument('--size', default='640x480', help='image size WxH')
+    ap.add_argument('--seconds', type=float, default=12.0, help='measured seconds a run')
+    ap.add_argument('--warmup', type=float, default=6.0, help='seconds before measuring')
+    ap.add_argument('--quick', action='store_true', help='short runs (smoke test)')
+    ap.add_argument('--json', help='write the results here')
+    opts = ap.parse_args()
+    opts.size = tuple(int(v) for v in opts.size.lower().split('x'))
+    rigs = [r for r in opts.rigs.split(',') if r]
+    bad = sorted(set(rigs) - set(bn.RIGS))
+    if bad:
+        ap.error(f'--rigs: {bad} not in {sorted(bn.RIGS)}')
+    if opts.quick:
+        opts.seconds, opts.warmup = 6.0, 4.0
+    w, h = opts.size
+    F = bu.figure
+    figures, details, labels = [], {}, []
+    for rig in rigs:
+        best, runs = sustained(rig, opts, lambda m: print(m, file=sys.stderr, flush=True))
+        details[rig] = runs
+        labels += [r['load_label'] for r in runs]
+        name = f'{LABELS[rig]} {w}x{h}'
+        target = TARGETS.get(rig)
+        hz = None if best is None else best['rate_in']
+        figures.append(F(f'{"target: " if target else ""}{name}: highest input rate, <= 5 % dropped',
+                         hz, 'Hz', None if target is None else f'>= {target:g}',
+                         None if target is None else (hz is not None and hz >= target),
+                         note=f'flat out {runs[0]["out_hz"]:.2f} sets/s'))
+        if best is not None:
+            p50, p95 = best['latency_ms']
+            figures.append(F(f'{name}: latency stamp -> publish p50 / p95 at that rate',
+                             None if p50 is None else f'{p50:.0f} / {p95:.0f}', 'ms'))
+            figures.append(F(f'{name}: node CPU / model stage p50 at that rate',
+                             f'{best["cpu_percent"] or 0:.0f} % / {best["model_ms"] or 0:.0f} ms', '',
+                             note='100 % = one core'))
+    res = {'name': 'node_rigs', 'figures': figures,
+           'load_label': next((l for l in labels if l.startswith('UNDER LOAD')), labels[0] if labels else ''),
+           'machine': bu.machine_info(), 'details': details}
+    print(f'magp_node per rig ({res["load_label"]}):')
+    print(bn.table(res))
+    if opts.json:
+        bu.write_json(opts.json, res)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
