@@ -403,6 +403,8 @@ def bench(args):
             'frames_sent': cam_report.get('frames_sent'),
             'outputs_in_window': len(pts),
             'published_share': len(pts) / (seconds * args.rate) if seconds > 0 else 0.0,
+            # the node's own account of the whole run: sets it formed and dropped for a busy model
+            'dropped_share': dropped / (dropped + published) if dropped + published else None,
             'latency_poses_p50_p95_ms': [p50, p95],
             'cpu_mean_percent': float(np.mean(cpu)) if cpu else None,
             'latency_poses_ms': bu.stats_ms([x / 1e3 for x in lat_poses]) if lat_poses else None,

@@ -6,7 +6,8 @@
 Each rig runs `bench_node.py`'s graph (magp_node, a camera process, a receiver, over DDS with
 the shared-memory profile) on its held synthetic scene. First flat out (the cameras faster
 than the node can go), which bounds the rate; then at that rate on a 0.5 Hz grid, lowered
-until at most 5 % of the input sets go unpublished. Reported per rig: that rate, the
+until the node drops at most 5 % of the sets it forms for a busy model (its own count over the
+run, from /diagnostics). Reported per rig: that rate, the
 stamp -> publish latency p50 / p95 there (magp/poses received), the node's CPU share
 (100 % = one core) and its model stage.
 
@@ -43,7 +44,7 @@ def run(rig, rate, opts):
     a.depth_cameras = list(a.cameras if fixed is None else fixed)
     res = bn.bench(a)
     d = res['details']
-    return {'rate_in': rate, 'published_share': d['published_share'],
+    return {'rate_in': rate, 'published_share': d['published_share'], 'dropped_share': d['dropped_share'],
             'out_hz': d['outputs_in_window'] / opts.seconds,
             'latency_ms': d['latency_poses_p50_p95_ms'], 'cpu_percent': d['cpu_mean_percent'],
             'model_ms': d['stages_ms_p50'].get('model'), 'load_label': res['load_label']}
@@ -59,10 +60,11 @@ def sustained(rig, opts, log):
             break
         r = run(rig, rate, opts)
         runs.append(r)
-        log(f'{rig}: {rate:g} Hz in, {r["published_share"]:.1%} published')
-        if r['published_share'] >= 1 - MAX_DROPPED:
+        dropped = 1.0 if r['dropped_share'] is None else r['dropped_share']
+        log(f'{rig}: {rate:g} Hz in, {dropped:.1%} of the sets dropped')
+        if dropped <= MAX_DROPPED:
             return r, runs
-        rate = math.floor(rate * min(0.9, r['published_share']) * 2) / 2
+        rate = math.floor(rate * min(0.9, 1 - dropped) * 2) / 2
     return None, runs
 
 

@@ -40,6 +40,7 @@ SUITE = [
     ("export", "ONNX Runtime and OpenVINO against eager torch (the network's parts, the call)"),
     ("adapters", "msg_adapters conversions vs plain numpy copies"),
     ("node", "magp_node end to end over DDS: rate, latency per stage"),
+    ("node_rigs", "magp_node per rig (RGB-D, stereo pair, head + wrist, 3 RGB): highest sustained camera rate"),
     ("replay", "magp_replay: sets/s on the sample bag"),
     ("fleet", "magp_replay on several bags: --jobs 1 and 2 against Ray with 2 CPUs"),
     ("synth", "synthetic data generator throughput"),

@@ -5,7 +5,7 @@ the MAGP network; no ROS.
     out = rec(images, K=None, cam_to_world=None, depth=None)
 
 Given inputs are respected: returned intrinsics and extrinsics are the given ones, and where
-valid depth was given the output depth is that depth (the network fills and corrects the rest).
+valid depth was given the output depth is that depth (the depth prior fills the rest).
 """
 from __future__ import annotations
 
@@ -431,9 +431,10 @@ class Reconstructor:
         # ---- back to the input resolution
         logd = out["log_depth"].float()[0]                                     # (V,h,w) units of s
         s = float(out["scale"][0])
-        # where depth was given, the network's correction to the prior is upsampled and applied
-        # to the full-resolution prior, so the output keeps the detail of every measurement
-        # (views whose given depth is valid everywhere are that depth: nothing to compute)
+        # where the rig gave depth, the network's correction to the prior is upsampled and
+        # applied to the full-resolution prior, so the output keeps the detail of every
+        # measurement; views given depth keep the prior (`as_filled`), views whose depth is
+        # valid everywhere are that depth: nothing to compute
         priors = pending.result() if pending is not None else fill_full()
         priors = [priors.get(i) for i in range(v)]
         holes = [None if d is None else ~np.isfinite(d) for d in D_in]

@@ -110,7 +110,7 @@ class Tuning:
     mono_resize: str = "nearest_exact"    # OpenCV interpolation (INTER_*) of images resized for the mono net
 
     # ---------------------------------------------------------------- the Reconstructor's composition
-    holes_at_pixels: float = 0.25         # share of holes up to which a depth view is corrected at its holes only
+    holes_at_pixels: float = 0.25         # share of holes up to which the rig's depth of a view is corrected at its holes only
     stereo_scale_samples: int = 20        # triangulated features on a stereo view that set its scale
     stereo_near_margin: float = 1.5       # the sweep starts this many times nearer than the nearest sample
     stereo_sample_quantiles: tuple = (0.01, 0.99)   # quantiles of the samples taken as nearest and farthest
