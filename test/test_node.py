@@ -6,7 +6,6 @@ The node uses the shipped weights. MAGP_TEST_WEIGHTS=PATH (or 'random') points i
 weights while developing; the metric checks without depth then fail for untrained weights.
 """
 
-import os
 import signal
 import time
 
@@ -15,11 +14,10 @@ import pytest
 
 import msg_adapters as ma
 from magp_ros.training.synth import sample_views
-from test_node_rig import MS, NodeProcess, Rig, cloud_xyz, surface_error, write_params
+from test_node_rig import MS, Rig, cloud_xyz, start_node, surface_error
 
 CAMERAS = ['head', 'wrist']
 W, H = 160, 120
-WEIGHTS = os.environ.get('MAGP_TEST_WEIGHTS', '')
 
 
 @pytest.fixture(scope='module')
@@ -29,12 +27,7 @@ def scene():
 
 @pytest.fixture(scope='module')
 def node(magp_executable, ros_env, tmp_path_factory, scene):
-    tmp = tmp_path_factory.mktemp('node')
-    params = write_params(tmp / 'params.yaml', CAMERAS, scene)
-    args = ['--ros-args', '--params-file', params, '-p', 'num_threads:=1']
-    if WEIGHTS:
-        args += ['-p', f'weights:={WEIGHTS}']
-    proc = NodeProcess(magp_executable('magp_node'), args, ros_env, tmp / 'magp_node.log')
+    proc = start_node(magp_executable('magp_node'), ros_env, tmp_path_factory.mktemp('node'), CAMERAS, scene)
     yield proc
     proc.stop(signal.SIGKILL)
 

@@ -6,21 +6,18 @@ CameraInfo, and records the outputs, the confidence images among them. Corrupt p
 logged once per topic and problem, and the node keeps publishing.
 """
 
-import os
 import re
 import signal
-import time
 
 import numpy as np
 import pytest
 
 import msg_adapters as ma
 from magp_ros.training.synth import sample_views
-from test_node_rig import MS, NodeProcess, Rig, write_params
+from test_node_rig import MS, Rig, start_node
 
 CAMERAS = ['head', 'wrist']
 W, H = 160, 120
-WEIGHTS = os.environ.get('MAGP_TEST_WEIGHTS', '')
 
 
 @pytest.fixture(scope='module')
@@ -30,15 +27,9 @@ def scene():
 
 @pytest.fixture(scope='module')
 def node(magp_executable, ros_env, tmp_path_factory, scene):
-    tmp = tmp_path_factory.mktemp('node_compressed')
-    params = write_params(tmp / 'params.yaml', CAMERAS, scene,
-                          '    image_transport: compressed\n'
-                          '    depth_transport: compressedDepth\n')
-    args = ['--ros-args', '--params-file', params, '-p', 'num_threads:=1',
-            '-p', 'image_transport.wrist:=raw']
-    if WEIGHTS:
-        args += ['-p', f'weights:={WEIGHTS}']
-    proc = NodeProcess(magp_executable('magp_node'), args, ros_env, tmp / 'magp_node.log')
+    proc = start_node(magp_executable('magp_node'), ros_env, tmp_path_factory.mktemp('node_compressed'),
+                      CAMERAS, scene, '-p', 'image_transport.wrist:=raw',
+                      extra_params='    image_transport: compressed\n    depth_transport: compressedDepth\n')
     yield proc
     proc.stop(signal.SIGKILL)
 

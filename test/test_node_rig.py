@@ -43,6 +43,21 @@ def write_params(path, cameras, scene, extra=''):
     return path
 
 
+# MAGP_TEST_WEIGHTS=PATH (or 'random'): the weights the node tests start magp_node with
+WEIGHTS = os.environ.get('MAGP_TEST_WEIGHTS', '')
+
+
+def start_node(executable, env, tmp, cameras, scene, *ros_args, extra_params=''):
+    """magp_node with the cameras of `scene` posed by a params file in `tmp` (plus the lines
+    `extra_params`), one model thread, MAGP_TEST_WEIGHTS when set, and `ros_args` (more
+    --ros-args options)."""
+    params = write_params(tmp / 'params.yaml', cameras, scene, extra_params)
+    args = ['--ros-args', '--params-file', params, '-p', 'num_threads:=1', *ros_args]
+    if WEIGHTS:
+        args += ['-p', f'weights:={WEIGHTS}']
+    return NodeProcess(executable, args, env, tmp / 'magp_node.log')
+
+
 class NodeProcess:
     """magp_node as a separate process; output in ``log_path``."""
 

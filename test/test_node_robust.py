@@ -4,7 +4,6 @@ check that every topic is relative. Ends with SIGTERM: exit code 0, no traceback
 """
 
 import copy
-import os
 import signal
 import time
 
@@ -13,12 +12,11 @@ import pytest
 
 import msg_adapters as ma
 from magp_ros.training.synth import sample_views
-from test_node_rig import NodeProcess, Rig, write_params
+from test_node_rig import Rig, start_node
 
 CAMERAS = ['left', 'right']
 NS = '/robot'
 W, H = 160, 120
-WEIGHTS = os.environ.get('MAGP_TEST_WEIGHTS', '')
 
 
 @pytest.fixture(scope='module')
@@ -28,13 +26,8 @@ def scene():
 
 @pytest.fixture(scope='module')
 def node(magp_executable, ros_env, tmp_path_factory, scene):
-    tmp = tmp_path_factory.mktemp('node_robust')
-    params = write_params(tmp / 'params.yaml', CAMERAS, scene)
-    args = ['--ros-args', '-r', f'__ns:={NS}', '--params-file', params,
-            '-p', 'num_threads:=1']
-    if WEIGHTS:
-        args += ['-p', f'weights:={WEIGHTS}']
-    proc = NodeProcess(magp_executable('magp_node'), args, ros_env, tmp / 'magp_node.log')
+    proc = start_node(magp_executable('magp_node'), ros_env, tmp_path_factory.mktemp('node_robust'),
+                      CAMERAS, scene, '-r', f'__ns:={NS}')
     yield proc
     proc.stop(signal.SIGKILL)
 

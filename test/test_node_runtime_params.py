@@ -13,7 +13,7 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
 from magp_ros.training.synth import sample_views
-from test_node_rig import NodeProcess, Rig, write_params
+from test_node_rig import Rig, start_node
 
 CAMERAS = ['head', 'wrist']
 W, H = 160, 120
@@ -27,11 +27,8 @@ def scene():
 
 @pytest.fixture(scope='module')
 def node(magp_executable, ros_env, tmp_path_factory, scene):
-    tmp = tmp_path_factory.mktemp('runtime_params')
-    params = write_params(tmp / 'params.yaml', CAMERAS, scene)
-    proc = NodeProcess(magp_executable('magp_node'),
-                       ['--ros-args', '--params-file', params, '-p', 'num_threads:=1'],
-                       ros_env, tmp / 'magp_node.log')
+    proc = start_node(magp_executable('magp_node'), ros_env, tmp_path_factory.mktemp('runtime_params'),
+                      CAMERAS, scene)
     yield proc
     proc.stop(signal.SIGKILL)
 

@@ -1,7 +1,6 @@
 """magp_node under use_sim_time with max_rate: stamps come from the simulation (/clock), the
 node's latency and diagnostics use that clock, and the output rate is capped."""
 
-import os
 import signal
 import time
 
@@ -9,11 +8,10 @@ import pytest
 
 import msg_adapters as ma
 from magp_ros.training.synth import sample_views
-from test_node_rig import NodeProcess, Rig, write_params
+from test_node_rig import Rig, start_node
 
 CAMERAS = ['cam_a', 'cam_b']
 W, H = 160, 120
-WEIGHTS = os.environ.get('MAGP_TEST_WEIGHTS', '')
 SIM_START = 1000 * 1_000_000_000  # the simulation starts at t = 1000 s
 MAX_RATE = 2.0
 
@@ -25,13 +23,8 @@ def scene():
 
 @pytest.fixture(scope='module')
 def node(magp_executable, ros_env, tmp_path_factory, scene):
-    tmp = tmp_path_factory.mktemp('node_sim')
-    params = write_params(tmp / 'params.yaml', CAMERAS, scene)
-    args = ['--ros-args', '--params-file', params, '-p', 'num_threads:=1',
-            '-p', 'use_sim_time:=true', '-p', f'max_rate:={MAX_RATE}']
-    if WEIGHTS:
-        args += ['-p', f'weights:={WEIGHTS}']
-    proc = NodeProcess(magp_executable('magp_node'), args, ros_env, tmp / 'magp_node.log')
+    proc = start_node(magp_executable('magp_node'), ros_env, tmp_path_factory.mktemp('node_sim'),
+                      CAMERAS, scene, '-p', 'use_sim_time:=true', '-p', f'max_rate:={MAX_RATE}')
     yield proc
     proc.stop(signal.SIGKILL)
 
