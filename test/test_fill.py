@@ -65,7 +65,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from magp_ros.engine.rig.fill import linear_inverse_fill, nn_fill
 
 
-def linear_inverse_fill_reference(depth, valid, filled_nn):
+def linear_inverse_fill_reference(depth, valid, filled_nn, max_ratio):
     from scipy.spatial import Delaunay
 
     v, u = np.nonzero(valid)
@@ -83,6 +83,8 @@ def linear_inverse_fill_reference(depth, valid, filled_nn):
     n = bw * bh
     if n.sum() > 16 * depth.size:
         n = np.where(n > depth.size // 4, 0, n)
+    z = depth[v, u].astype(np.float64)[tri.simplices]
+    n = np.where(z.max(1) <= max_ratio * z.min(1), n, 0)       # a depth edge: left to NN
     tid = np.repeat(np.arange(len(n)), n)
     local = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
     qu = lo[tid, 0] + local % bw[tid]
@@ -125,11 +127,12 @@ def _check_linear(d):
     if not valid.any():
         return
     filled, _ = nn_fill(np.where(valid, d, 0), valid)
-    ref = linear_inverse_fill_reference(d, valid, filled)
-    got = linear_inverse_fill(d, valid, filled)
-    assert got.dtype == ref.dtype
-    np.testing.assert_allclose(got, ref, rtol=1e-6, atol=0)
-    assert np.array_equal(got == filled, ref == filled)     # the same pixels filled
+    for max_ratio in (np.inf, TUNING.fill_max_triangle_ratio):
+        ref = linear_inverse_fill_reference(d, valid, filled, max_ratio)
+        got = linear_inverse_fill(d, valid, filled, max_ratio)
+        assert got.dtype == ref.dtype
+        np.testing.assert_allclose(got, ref, rtol=1e-6, atol=0)
+        assert np.array_equal(got == filled, ref == filled)     # the same pixels filled
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -155,3 +158,16 @@ def test_linear_inverse_fill_on_sparse_and_scanline_sensor_depth_equals_the_refe
     for mode in ("sparse", "scanlines"):
         _check_linear(simulate_depth_sensor(s["depth"][0], s["rgb"][0], rng, mode))
     _check_linear(_plane_depth() * np.where(np.random.default_rng(4).random((60, 80)) < 0.03, 1, np.nan))
+
+
+def test_sparse_samples_across_a_depth_edge_are_not_blended():
+    # a box face 1 m away before a wall at 3 m: a pixel between samples of both takes one
+    # surface's depth, never a depth in between (a point floating in the air)
+    h, w = 60, 80
+    gt = np.full((h, w), 3.0, np.float32)
+    gt[:, :40] = 1.0
+    rng = np.random.default_rng(3)
+    d = np.where(rng.random(gt.shape) < 0.03, gt, np.nan)
+    prior, _ = depth_prior(d)
+    assert np.all(np.isclose(prior, 1.0) | np.isclose(prior, 3.0))
+    assert np.isclose(prior[:, :30], 1.0).mean() > 0.95 and np.isclose(prior[:, 50:], 3.0).mean() > 0.95

@@ -70,6 +70,7 @@ class Tuning:
 
     # ---------------------------------------------------------------- fill (depth prior)
     fill_sparse_fraction: float = 0.1     # share of valid pixels below which depth is interpolated, not hole-filled
+    fill_max_triangle_ratio: float = 1.5  # far/near depth ratio of a triangle's samples above which it is not interpolated (a depth edge)
 
     # ---------------------------------------------------------------- relative pose
     pose_n_features: int = 4000           # SIFT keypoints per view for pose matching (full resolution)

@@ -8,7 +8,10 @@ correction to it. Two fills, chosen by how much of the view is measured:
 - sparse input (random points, LiDAR lines; valid < `TUNING.fill_sparse_fraction`): piecewise-linear
   interpolation of *inverse* depth over a Delaunay triangulation of the samples. Inverse depth
   is linear in image coordinates on a plane, so this is exact on the floors, walls and box faces
-  robots see; outside the samples' hull, nearest neighbour.
+  robots see. A triangle whose samples differ in depth by more than
+  `TUNING.fill_max_triangle_ratio` spans a depth edge (an object before the wall): its pixels
+  take the nearest sample instead of a blend of both surfaces. Outside the samples' hull,
+  nearest neighbour.
 - dense input with holes (structured light, ToF): nearest-neighbour fill (OpenCV distance
   transform labels). Linear interpolation across edge holes would blend foreground and
   background. (Taking the farther of the nearby measurements on a hole's rim, as a projector's
@@ -26,7 +29,6 @@ import numpy as np
 
 from magp_ros.engine.tuning import TUNING
 
-# (the tuned value is TUNING.fill_sparse_fraction; this alias stays while reconstructor.py reads it)
 
 
 def nn_fill(depth, valid):
@@ -39,9 +41,10 @@ def nn_fill(depth, valid):
     return np.take(vals, labels), dist.astype(np.float32, copy=False)
 
 
-def linear_inverse_fill(depth, valid, filled_nn):
-    """Barycentric interpolation of 1/depth over the Delaunay triangles of the valid pixels;
-    pixels outside the hull keep `filled_nn`."""
+def linear_inverse_fill(depth, valid, filled_nn, max_ratio=None):
+    """Barycentric interpolation of 1/depth over the Delaunay triangles of the valid pixels
+    whose far/near depth ratio is at most `max_ratio` (None: TUNING.fill_max_triangle_ratio);
+    pixels of the other triangles and outside the hull keep `filled_nn`."""
     from scipy.spatial import Delaunay
 
     v, u = np.nonzero(valid)
@@ -57,6 +60,9 @@ def linear_inverse_fill(depth, valid, filled_nn):
     # the exact form of the former float test bc >= -1e-9) are one span found by integer
     # division. Pixels come in bounding-box scan order, as when every pixel of the bounding
     # boxes was tested (3x the image on sparse input); a find_simplex walk is slower still.
+    max_ratio = TUNING.fill_max_triangle_ratio if max_ratio is None else max_ratio
+    zt = depth[v, u].astype(np.float64)[tri.simplices]                        # (T,3)
+    smooth = zt.max(1) <= max_ratio * zt.min(1)                               # no depth edge inside
     corners = pts[tri.simplices]                                              # (T,3,2)
     lo = np.floor(corners.min(1)).astype(np.int64)
     hi = np.ceil(corners.max(1)).astype(np.int64)
@@ -67,7 +73,7 @@ def linear_inverse_fill(depth, valid, filled_nn):
     c = corners.astype(np.int64)
     a, e0, e1 = c[:, 0], c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
     den = e0[:, 0] * e1[:, 1] - e1[:, 0] * e0[:, 1]
-    t_ok = np.flatnonzero((n > 0) & (den != 0))
+    t_ok = np.flatnonzero((n > 0) & (den != 0) & smooth)
     # one entry per (triangle, bounding-box row)
     rows = bh[t_ok]
     rt = np.repeat(t_ok, rows)

@@ -24,7 +24,6 @@ import numpy as np
 
 from magp_ros.engine.tuning import TUNING
 
-# (the tuned values are TUNING.stereo_*; this alias stays while reconstructor.py reads it)
 
 
 def _rot_between_deg(a, b):

@@ -26,7 +26,6 @@ import numpy as np
 
 from magp_ros.engine.tuning import TUNING
 
-# (the tuned values are TUNING.tri_*; this alias stays while reconstructor.py reads it)
 
 
 def features(rgb, nfeatures=TUNING.tri_n_features, layers=TUNING.tri_sift_layers, max_side=TUNING.tri_max_side,
