@@ -193,6 +193,7 @@ class Reconstructor:
         images, K_in, T_given, D_given, size = check_inputs(images, K, cam_to_world, depth)
         plan = self.plan(K_in, T_given, D_given, points)
         st = _Work(images=images, K_in=K_in, T_given=T_given, D_given=D_given, size=size, plan=plan)
+        self._start_shape_prior(st)
         for stage in plan.stages:
             getattr(self, "_stage_" + stage)(st)
         return check_finite(st.result)
@@ -226,7 +227,6 @@ class Reconstructor:
         # then gives the same numbers to work on, so every threshold (feature checks, the plane
         # sweep, bf16 rounding) decides the same way and f(I, K, R, a t, a D) = a f(I, K, R, t, D)
         # holds to float precision, not only approximately
-        self._start_shape_prior(st)
         st.unit = metric_unit(st.T_given, st.D_given)
         st.T_in = [None if t is None else in_unit(t, st.unit) for t in st.T_given]
         # (depth: float64 division, then float32; the caller's own float32 rounding of a scaled
@@ -440,8 +440,8 @@ class Reconstructor:
         holes = [None if d is None else ~np.isfinite(d) for d in D_in]
         n_holes = [None if m is None else int(np.count_nonzero(m)) for m in holes]
         dense = [n == 0 for n in n_holes]
-        # views with a few holes (a depth camera's) get the correction at their holes only:
-        # the rest of the view is the given depth
+        # views of the rig with a few holes (depth carried from a depth camera) get the
+        # correction at their holes only: the rest of the view is that depth
         filled = [i in as_filled and priors[i] is not None for i in range(v)]
         few = [priors[i] is not None and not filled[i] and 0 < n_holes[i] <= self.tuning.holes_at_pixels * h0 * w0
                for i in range(v)]

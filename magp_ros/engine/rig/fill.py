@@ -30,7 +30,6 @@ import numpy as np
 from magp_ros.engine.tuning import TUNING
 
 
-
 def nn_fill(depth, valid):
     """(filled (H,W) float32, distance to the nearest valid pixel (H,W) in pixels)."""
     valid = np.ascontiguousarray(valid, dtype=bool)

@@ -25,7 +25,6 @@ import numpy as np
 from magp_ros.engine.tuning import TUNING
 
 
-
 def _rot_between_deg(a, b):
     return math.degrees(math.acos(float(np.clip(np.dot(a, b), -1.0, 1.0))))
 

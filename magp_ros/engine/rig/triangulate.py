@@ -27,7 +27,6 @@ import numpy as np
 from magp_ros.engine.tuning import TUNING
 
 
-
 def features(rgb, nfeatures=TUNING.tri_n_features, layers=TUNING.tri_sift_layers, max_side=TUNING.tri_max_side,
              denoise=True, grey=None):
     """uint8 RGB (H,W,3) or grey -> (keypoints (N,2) float64 in input pixels, RootSIFT
