@@ -87,6 +87,12 @@ def cameras(rig):
     return [f'cam{i}' for i in range(RIGS[rig][0])]
 
 
+def depth_cameras(rig):
+    """The rig's cameras that publish depth by default."""
+    fixed = RIGS[rig][2]
+    return list(cameras(rig) if fixed is None else fixed)
+
+
 def params_yaml(path, s, args):
     import msg_adapters as ma
     lines = ['/**:', '  ros__parameters:', f'    cameras: [{", ".join(args.cameras)}]',
@@ -352,6 +358,7 @@ def bench(args):
         return float(np.percentile(xs, q)) if xs else None
 
     p50, p95 = pct(lat_poses, 50), pct(lat_poses, 95)
+    published_share = len(pts) / max(1.0, seconds * args.rate)
     rss_max = max(rss) if rss else None
     load_label = bu.load_label(load_before if load_before['other_cores_busy'] >= load_after[
         'other_cores_busy'] else load_after)
@@ -376,7 +383,7 @@ def bench(args):
           note=f'{len(pts)} sets in {seconds:.1f} s'),
         F('target: node stamp -> publish p50 (diagnostics)', node_p50, 'ms', '<= 70',
           node_p50 is not None and node_p50 <= 70),
-        F('input sets published', round(len(pts) / max(1.0, seconds * args.rate), 3), '',
+        F('input sets published', round(published_share, 3), '',
           note=f'{len(pts)} of {seconds * args.rate:.0f} sets in'),
         F('magp/points stamp -> received p50 / p95',
           None if not lat_points else f'{pct(lat_points, 50):.1f} / {pct(lat_points, 95):.1f}',
@@ -402,7 +409,7 @@ def bench(args):
                        'weights': args.weights or 'shipped', 'threads': args.threads or 'default'},
             'frames_sent': cam_report.get('frames_sent'),
             'outputs_in_window': len(pts),
-            'published_share': len(pts) / (seconds * args.rate) if seconds > 0 else 0.0,
+            'published_share': published_share,
             # the node's own account of the whole run: sets it formed and dropped for a busy model
             'dropped_share': dropped / (dropped + published) if dropped + published else None,
             'latency_poses_p50_p95_ms': [p50, p95],
@@ -466,12 +473,10 @@ def main():
     args = ap.parse_args()
     args.size = tuple(int(v) for v in args.size.lower().split('x'))
     args.cameras = cameras(args.rig)
-    fixed = RIGS[args.rig][2]
-    if fixed is not None and args.depth_cameras and not args.cameras_process:
+    if RIGS[args.rig][2] is not None and args.depth_cameras and not args.cameras_process:
         ap.error(f'--depth-cameras is for --rig rgbd; --rig {args.rig} has no depth camera')
-    if args.depth_cameras is None:
-        args.depth_cameras = ','.join(args.cameras if fixed is None else fixed)
-    args.depth_cameras = [c for c in args.depth_cameras.split(',') if c]
+    args.depth_cameras = (depth_cameras(args.rig) if args.depth_cameras is None else
+                          [c for c in args.depth_cameras.split(',') if c])
     unknown = sorted(set(args.depth_cameras) - set(args.cameras))
     if unknown:
         ap.error(f'--depth-cameras: {unknown} not in {args.cameras}')

@@ -39,9 +39,7 @@ def run(rig, rate, opts):
     a = types.SimpleNamespace(
         rig=rig, cameras=bn.cameras(rig), size=opts.size, rate=rate, seconds=opts.seconds,
         warmup=opts.warmup, weights='', threads=0, queue_depth=0, min_frame_period=0.05,
-        shm=True, quick=False)
-    fixed = bn.RIGS[rig][2]
-    a.depth_cameras = list(a.cameras if fixed is None else fixed)
+        shm=True, quick=False, depth_cameras=bn.depth_cameras(rig))
     res = bn.bench(a)
     d = res['details']
     return {'rate_in': rate, 'published_share': d['published_share'], 'dropped_share': d['dropped_share'],
