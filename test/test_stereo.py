@@ -14,8 +14,9 @@ from magp_ros.training.synth import look_at, render, sample_scene
 
 
 def _pair_depth(rgb, K, T, a=0, b=1, z_min=None):
+    """(depth of view a, depth of view b) from matching the pair, or None."""
     (ga, fa), (gb, _) = tri.grey_image(rgb[a]), tri.grey_image(rgb[b])
-    return stereo.pair_depth(ga, gb, fa, K[a], K[b], T[a], T[b], rgb[a].shape[:2], z_min)
+    return stereo.pair_depth(ga, gb, fa, K[a], K[b], T[a], T[b], (rgb[a].shape[:2], rgb[b].shape[:2]), z_min)
 
 
 def _errors(z, gt):
@@ -49,10 +50,12 @@ def test_a_forward_baseline_or_a_vertical_one_is_not_stereo():
 
 
 @pytest.mark.parametrize("i", [0, 5, 13])
-def test_pair_depth_is_metric_on_rectified_pairs(i):
+@pytest.mark.parametrize("view", [0, 1])
+def test_pair_depth_is_metric_on_rectified_pairs(i, view):
+    # each view's own pixels are matched, the right view's as the left of the mirrored pair
     s = ev.heldout_scene(i)
     assert s["rig"] == "stereo"
-    frac, e = _errors(_pair_depth(s["rgb"], s["K"], s["cam_to_world"]), s["depth"][0])
+    frac, e = _errors(_pair_depth(s["rgb"], s["K"], s["cam_to_world"])[view], s["depth"][view])
     # (sub-pixel disparities at a 160-300 px focal length: about 1 % where matched)
     assert frac > 0.4, frac
     assert np.median(e) < 0.015, np.median(e)
@@ -77,11 +80,12 @@ def _toed_in_pair(seed=3):
 
 def test_pair_depth_rectifies_a_toed_in_pair_with_the_given_cameras():
     rgb, K, T, gt = _toed_in_pair()
-    frac, e = _errors(_pair_depth(rgb, K, T), gt[0])
-    assert frac > 0.4, frac
-    assert np.median(e) < 0.015, np.median(e)
-    assert np.mean(e < 0.05) > 0.85, np.mean(e < 0.05)
-    assert np.mean(e > 0.25) < 0.05, np.mean(e > 0.25)
+    for view, z in enumerate(_pair_depth(rgb, K, T)):
+        frac, e = _errors(z, gt[view])
+        assert frac > 0.4, (view, frac)
+        assert np.median(e) < 0.015, (view, np.median(e))
+        assert np.mean(e < 0.05) > 0.85, (view, np.mean(e < 0.05))
+        assert np.mean(e > 0.25) < 0.05, (view, np.mean(e > 0.25))
     # the wrong view order is no stereo pair
     assert _pair_depth(rgb, K, T, 1, 0) is None
 
@@ -89,20 +93,19 @@ def test_pair_depth_rectifies_a_toed_in_pair_with_the_given_cameras():
 def test_pair_depth_scales_with_the_baseline():
     s = ev.heldout_scene(1)
     K, T = s["K"], s["cam_to_world"].copy()
-    z = _pair_depth(s["rgb"], K, T, z_min=0.3)
     T2 = T.copy()
     T2[:, :3, 3] *= 2.5
-    z2 = _pair_depth(s["rgb"], K, T2, z_min=0.75)
-    np.testing.assert_array_equal(np.isfinite(z), np.isfinite(z2))
-    m = np.isfinite(z)
-    np.testing.assert_allclose(z2[m], 2.5 * z[m], rtol=1e-5)
+    for z, z2 in zip(_pair_depth(s["rgb"], K, T, z_min=0.3), _pair_depth(s["rgb"], K, T2, z_min=0.75)):
+        np.testing.assert_array_equal(np.isfinite(z), np.isfinite(z2))
+        m = np.isfinite(z)
+        np.testing.assert_allclose(z2[m], 2.5 * z[m], rtol=1e-5)
 
 
 def test_rig_depth_of_a_stereo_pair_is_dense_and_the_output_follows_it():
     s = ev.heldout_scene(5)
     K, T, gt = list(s["K"]), list(s["cam_to_world"]), s["depth"]
     rd = rig_depth(list(s["rgb"]), K, T, [None, None])
-    for v in (0, 1):                               # the right view gets the left's, carried over
+    for v in (0, 1):                               # each view its own, completed by its partner's
         frac, e = _errors(rd[v][0], gt[v])
         assert frac > 0.4 and np.median(e) < 0.015, (v, frac, np.median(e))
     out = Reconstructor(num_threads=1)(list(s["rgb"]), K=K, cam_to_world=T)

@@ -206,11 +206,9 @@ class Reconstructor:
         # computes any others.
         if "shape_prior" not in st.plan.stages or torch.get_num_threads() >= (os.cpu_count() or 1):
             return
-        from magp_ros.engine.rig.stereo import side_by_side
+        from magp_ros.engine.rig.stereo import paired_views
 
-        T = st.T_given
-        paired = {a for a in range(st.v) for b in range(st.v) if a != b and T[a] is not None and T[b] is not None
-                  and (side_by_side(T[a], T[b]) or side_by_side(T[b], T[a]))}
+        paired = paired_views(st.T_given, range(st.v))
         views = [i for i in range(st.v) if st.D_given[i] is None and i not in paired]
         if views:
             st.early_shape = (views, self._prior_pool().submit(self._relative_depth, [st.images[i] for i in views]))

@@ -50,6 +50,7 @@ class Tuning:
     stereo_min_depth_baselines: float = 2.0   # baselines: nearest depth searched when no samples bound it
     stereo_max_depth_samples: float = 2.0     # x farthest sample: disparities for deeper depths are dropped
     stereo_max_side: int = 640           # px: stereo pairs are matched on the image downscaled to this long side
+    stereo_range_side: int = 250          # px: a pair's depth range and scale come from features found at this long side
     stereo_block: int = 5                 # px: SGBM block size
     stereo_p1: int = 8                    # SGBM P1 per block pixel (small disparity change penalty)
     stereo_p2: int = 32                   # SGBM P2 per block pixel (large disparity change penalty)
@@ -112,7 +113,7 @@ class Tuning:
 
     # ---------------------------------------------------------------- the Reconstructor's composition
     holes_at_pixels: float = 0.25         # share of holes up to which the rig's depth of a view is corrected at its holes only
-    stereo_scale_samples: int = 20        # triangulated features on a stereo view that set its scale
+    stereo_scale_samples: int = 20        # triangulated features on a stereo pair's left view that set its scale
     stereo_near_margin: float = 1.5       # the sweep starts this many times nearer than the nearest sample
     stereo_sample_quantiles: tuple = (0.01, 0.99)   # quantiles of the samples taken as nearest and farthest
     scale_field_sigma: float = 0.04       # of the long side: reach of one sample's local scale

@@ -6,6 +6,7 @@ import numpy as np
 
 from magp_ros.engine.tuning import TUNING
 
+
 def _pixels(uv, shape):
     """(rows, cols) of the pixels nearest the points uv (M,2), clipped to an image of `shape`."""
     h, w = shape
@@ -19,9 +20,9 @@ def rig_depth(images, K, T, D, cache=None):
     views where none landed (`magp_ros.engine.rig.triangulate`; `cache` as for its `metric_evidence`)
     and grown from there across wide baselines (`magp_ros.engine.rig.propagate`, `growth_pairs`),
     and where still nothing is, the depth of stereo pairs among the views without depth
-    (`stereo_pairs`): a pair's own views get it directly, the others carried in like a depth
-    camera's. The sample count is the number of pixels with depth."""
-    from magp_ros.engine.rig import propagate
+    (`stereo_pairs`): a pair's own views get it instead of triangulated features, the others
+    carried in like a depth camera's. The sample count is the number of pixels with depth."""
+    from magp_ros.engine.rig import propagate, stereo
     from magp_ros.engine.rig import triangulate as tri
 
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
@@ -29,13 +30,18 @@ def rig_depth(images, K, T, D, cache=None):
     if len(posed) < 2 or not need:
         return {}
     cache = {} if cache is None else cache
-    evidence = tri.metric_evidence(images, K, T, D, need, cache)
+    # a stereo pair's views get dense depth from matching along rows: no features of theirs
+    # are triangulated (their depth range is found at lower resolution, `stereo_pairs`)
+    paired = stereo.paired_views(T, need)
+    evidence = tri.metric_evidence(images, K, T, D, [i for i in need if i not in paired], cache)
     for i, (uv, z) in evidence.items():
         keep = tri.neighbour_consistent(uv, z)
         evidence[i] = (uv[keep], z[keep])
-    pairs = growth_pairs(T, D, need, posed)
+    for i in paired:
+        evidence[i] = (np.zeros((0, 2)), np.zeros(0))
+    pairs = growth_pairs(T, D, [i for i in need if i not in paired], posed)
     evidence = propagate.densify(images, K, T, evidence, pairs, cache.setdefault('greys', {}))
-    dense = stereo_pairs(images, K, T, need, evidence, cache)
+    dense = stereo_pairs(images, K, T, need, cache)
     out = {}
     for i, (uv, z) in evidence.items():
         h, w = images[i].shape[:2]
@@ -81,16 +87,18 @@ def growth_pairs(T, D, need, posed):
     return pairs
 
 
-def stereo_pairs(images, K, T, views, evidence, cache):
+def stereo_pairs(images, K, T, views, cache):
     """{view: depth (H,W), NaN where unmatched} for the views in `views` (posed, without
-    depth) that form a stereo pair with another of them: the left view's depth by semi-global
-    matching (`magp_ros.engine.rig.stereo.pair_depth`, searched from a little nearer than its nearest
-    triangulated sample to twice its farthest) and scaled to its triangulated features where
-    at least TUNING.stereo_scale_samples lie on it, the right view's that depth carried over
-    (`transfer_depth`)."""
+    depth) that form a stereo pair with another of them: each view's own depth by semi-global
+    matching (`magp_ros.engine.rig.stereo.pair_depth`), completed by its partner's carried over
+    (`transfer_depth`). The pair's depth range (searched from a little nearer than the nearest
+    sample to twice the farthest) and scale come from the left view's features triangulated
+    against the right's on the images downscaled to TUNING.stereo_range_side: the range needs
+    only their quantiles."""
     from magp_ros.engine.rig import stereo
     from magp_ros.engine.rig import triangulate as tri
 
+    t = TUNING
     # not the feature matching's denoised greys: semi-global matching aggregates its own
     # costs, and smoothing only blunts it (noise std 2, 46 validation stereo scenes: depth
     # delta<1.03 0.687 smoothed, 0.691 not)
@@ -102,24 +110,46 @@ def stereo_pairs(images, K, T, views, evidence, cache):
                 continue
             for k in (a, b):
                 if k not in greys:
-                    greys[k] = tri.grey_image(images[k], max_side=TUNING.stereo_max_side, denoise=False)
-            (ga, fa), (gb, _) = greys[a], greys[b]
-            uv, z = evidence.get(a, (np.zeros((0, 2)), np.zeros(0)))
+                    greys[k] = tri.grey_image(images[k], max_side=t.stereo_max_side, denoise=False)
+            uv, z = _range_samples(images, K, T, a, b)
             z_min = z_max = None
-            if len(z) >= TUNING.tri_min_points:
-                z_min = float(np.quantile(z, TUNING.stereo_sample_quantiles[0])) / TUNING.stereo_near_margin
-                z_max = float(np.quantile(z, TUNING.stereo_sample_quantiles[1])) * TUNING.stereo_max_depth_samples
-            shape = images[a].shape[:2]
-            d = stereo.pair_depth(ga, gb, fa, K[a], K[b], T[a], T[b], shape, z_min, z_max)
-            if d is None or not np.isfinite(d).any():
+            if len(z) >= t.tri_min_points:
+                z_min = float(np.quantile(z, t.stereo_sample_quantiles[0])) / t.stereo_near_margin
+                z_max = float(np.quantile(z, t.stereo_sample_quantiles[1])) * t.stereo_max_depth_samples
+            (ga, fa), (gb, _) = greys[a], greys[b]
+            shapes = images[a].shape[:2], images[b].shape[:2]
+            got = stereo.pair_depth(ga, gb, fa, K[a], K[b], T[a], T[b], shapes, z_min, z_max)
+            if got is None or not np.isfinite(got[0]).any():
                 continue
+            da, db = got
             # sub-pixel disparities are biased by a scene-dependent 0.3-0.8 %; the triangulated
             # features (sub-pixel keypoints, photometrically checked) are not, and set the scale
-            r, c = _pixels(uv, shape)
-            at = np.isfinite(d[r, c])
-            if at.sum() >= TUNING.stereo_scale_samples:
-                d *= np.float32(np.median(z[at] / d[r[at], c[at]]))
-            out[a] = d
+            r, c = _pixels(uv, shapes[0])
+            at = np.isfinite(da[r, c])
+            if at.sum() >= t.stereo_scale_samples:
+                k = np.float32(np.median(z[at] / da[r[at], c[at]]))
+                da *= k
+                db *= k
+            ta = tri.transfer_depth(db, K[b], T[b], K[a], T[a], shapes[0])
+            np.copyto(db, tri.transfer_depth(da, K[a], T[a], K[b], T[b], shapes[1]), where=np.isnan(db))
+            np.copyto(da, ta, where=np.isnan(da))
+            out[a] = da
             if b not in out:
-                out[b] = tri.transfer_depth(d, K[a], T[a], K[b], T[b], images[b].shape[:2])
+                out[b] = db
     return out
+
+
+def _range_samples(images, K, T, a, b):
+    """Features of view a triangulated against view b's (`triangulate.pair_samples`), found on
+    the images downscaled to TUNING.stereo_range_side, neighbour-consistent ones only."""
+    from magp_ros.engine.rig import triangulate as tri
+
+    side = TUNING.stereo_range_side
+    found = []
+    for k in (a, b):
+        g, f = tri.grey_image(images[k], max_side=side)
+        found.append((tri.features(images[k], max_side=side, grey=(g, f)), (g.astype(np.float32), f)))
+    (fa, ga), (fb, gb) = found
+    uv, z = tri.pair_samples(fa, fb, ga, gb, K[a], K[b], T[a], T[b], images[a].shape[:2], max_side=side)
+    keep = tri.neighbour_consistent(uv, z)
+    return uv[keep], z[keep]

@@ -428,29 +428,39 @@ def metric_evidence(images, K, T, depth, views, cache=None):
                     g, f = grey_image(images[k])
                     feats[k] = features(images[k], grey=(g, f))
                     greys.setdefault(k, (g.astype(np.float32), f))
-            h, w = images[i].shape[:2]
-            band_px, max_side = TUNING.tri_band_px, TUNING.tri_max_side
-            band = band_px * max(h, w) / max_side if max(h, w) > max_side else band_px
-            i0, i1 = epipolar_matches(feats[i], feats[j], fundamental(K[i], K[j], T[i], T[j]), band)
-            if len(i0):
-                p0, p1 = feats[i][0][i0], feats[j][0][i1]
-                z0, z1, ang = triangulate(p0, p1, K[i], K[j], T[i], T[j])
-                ok = (z0 > 0) & (z1 > 0) & (ang >= TUNING.tri_min_parallax_deg)
-                p0, z0 = p0[ok], z0[ok]
-                for k in (i, j):
-                    if k not in greys:
-                        g, f = grey_image(images[k])
-                        greys[k] = g.astype(np.float32), f
-                (gi, fi), (gj, fj) = greys[i], greys[j]
-                ok = photo_consistent(gi, gj, (p0 + 0.5) * fi - 0.5, z0, _scaled_K(K[i], fi), _scaled_K(K[j], fj),
-                                      T[i], T[j]) >= TUNING.tri_min_zncc
-                uv_all.append(p0[ok])
-                z_all.append(z0[ok])
+            for k in (i, j):
+                if k not in greys:
+                    g, f = grey_image(images[k])
+                    greys[k] = g.astype(np.float32), f
+            uv, z = pair_samples(feats[i], feats[j], greys[i], greys[j], K[i], K[j], T[i], T[j],
+                                 images[i].shape[:2])
+            uv_all.append(uv)
+            z_all.append(z)
         if uv_all:
             out[i] = (np.concatenate(uv_all), np.concatenate(z_all))
         else:
             out[i] = (np.zeros((0, 2)), np.zeros(0))
     return out
+
+
+def pair_samples(feats_i, feats_j, grey_i, grey_j, K_i, K_j, T_i, T_j, shape_i, max_side=TUNING.tri_max_side):
+    """(pixels (M,2), metric depth (M,)) of view i's features (`features`) matched against view
+    j's within the epipolar band, triangulated and photometrically checked on the grey images
+    (float32 grey, scale) they were found on (`grey_image` at `max_side`). shape_i: view i's
+    (H, W) at input resolution."""
+    h, w = shape_i
+    band = TUNING.tri_band_px * max(h, w) / max_side if max(h, w) > max_side else TUNING.tri_band_px
+    i0, i1 = epipolar_matches(feats_i, feats_j, fundamental(K_i, K_j, T_i, T_j), band)
+    if not len(i0):
+        return np.zeros((0, 2)), np.zeros(0)
+    p0, p1 = feats_i[0][i0], feats_j[0][i1]
+    z0, z1, ang = triangulate(p0, p1, K_i, K_j, T_i, T_j)
+    ok = (z0 > 0) & (z1 > 0) & (ang >= TUNING.tri_min_parallax_deg)
+    p0, z0 = p0[ok], z0[ok]
+    (gi, fi), (gj, fj) = grey_i, grey_j
+    ok = photo_consistent(gi, gj, (p0 + 0.5) * fi - 0.5, z0, _scaled_K(K_i, fi), _scaled_K(K_j, fj),
+                          T_i, T_j) >= TUNING.tri_min_zncc
+    return p0[ok], z0[ok]
 
 
 def neighbour_consistent(uv, z, k=TUNING.tri_neighbour_k, tol=np.log(TUNING.tri_neighbour_tol)):
