@@ -22,7 +22,7 @@ def rig_depth(images, K, T, D, cache=None):
     and where still nothing is, the depth of stereo pairs among the views without depth
     (`stereo_pairs`): a pair's own views get it instead of triangulated features, the others
     carried in like a depth camera's. The sample count is the number of pixels with depth."""
-    from magp_ros.engine.rig import propagate, stereo
+    from magp_ros.engine.rig import propagate
     from magp_ros.engine.rig import triangulate as tri
 
     posed = [i for i in range(len(images)) if K[i] is not None and T[i] is not None]
@@ -30,18 +30,18 @@ def rig_depth(images, K, T, D, cache=None):
     if len(posed) < 2 or not need:
         return {}
     cache = {} if cache is None else cache
-    # a stereo pair's views get dense depth from matching along rows: no features of theirs
-    # are triangulated (their depth range is found at lower resolution, `stereo_pairs`)
-    paired = stereo.paired_views(T, need)
-    evidence = tri.metric_evidence(images, K, T, D, [i for i in need if i not in paired], cache)
+    # the views of a stereo pair get dense depth from matching along rows: no features of
+    # theirs are triangulated
+    dense = stereo_pairs(images, K, T, need, cache)
+    rest = [i for i in need if i not in dense]
+    evidence = tri.metric_evidence(images, K, T, D, rest, cache)
     for i, (uv, z) in evidence.items():
         keep = tri.neighbour_consistent(uv, z)
         evidence[i] = (uv[keep], z[keep])
-    for i in paired:
+    for i in dense:
         evidence[i] = (np.zeros((0, 2)), np.zeros(0))
-    pairs = growth_pairs(T, D, [i for i in need if i not in paired], posed)
+    pairs = growth_pairs(T, D, rest, posed)
     evidence = propagate.densify(images, K, T, evidence, pairs, cache.setdefault('greys', {}))
-    dense = stereo_pairs(images, K, T, need, cache)
     out = {}
     for i, (uv, z) in evidence.items():
         h, w = images[i].shape[:2]
