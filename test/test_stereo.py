@@ -125,3 +125,23 @@ def test_tiny_posed_pairs_are_no_error(w, h):
     T1[0, 3] = 0.1
     out = Reconstructor(num_threads=1)(ims, K=[K, K], cam_to_world=[np.eye(4), T1])
     assert out["depth"].shape == (2, h, w) and np.isfinite(out["depth"]).all()
+
+
+def test_a_third_camera_on_the_bar_keeps_its_own_triangulated_depth():
+    # three cameras on one bar: views 0 and 1 form the stereo pair; view 2, right of view 1,
+    # gets the pair's depth carried in and its own triangulated features where none landed
+    rng = np.random.default_rng(4)
+    scene = sample_scene(rng, "tabletop")
+    K = np.array([[260.0, 0, 159.5], [0, 260.0, 119.5], [0, 0, 1]])
+    T0 = look_at(np.array([0.0, -0.9, 0.9]), np.array([0.0, 0.0, 0.05]))
+    Ts = [T0.copy() for _ in range(3)]
+    for k in (1, 2):
+        Ts[k][:3, 3] = T0[:3, 3] + T0[:3, 0] * 0.08 * k
+    views = [render(scene, K, T, 320, 240, rng=rng) for T in Ts]
+    rgb = [v["rgb"] for v in views]
+    rd = rig_depth(rgb, [K] * 3, Ts, [None] * 3)
+    carried = tri.carried_depth([K] * 3, Ts, [rd[0][0], rd[1][0], None], 2, (240, 320))
+    own = np.isfinite(rd[2][0]) & ~np.isfinite(carried)
+    assert own.sum() >= 20, own.sum()
+    frac, e = _errors(np.where(own, rd[2][0], np.nan), views[2]["depth"])
+    assert np.median(e) < 0.03, np.median(e)
