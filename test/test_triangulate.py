@@ -229,9 +229,8 @@ def test_image_only_views_posed_by_matching_get_triangulated_structure():
 def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
     """Sparse samples on the left third of a view. Near them the output is the pass that was
     given them; far from them it is the monocular depth's shape times the samples' median
-    scale. A monocular depth with a
-    drifting scale (what the network's guess away from the rig's samples looks like) is
-    corrected where samples reach, and nothing jumps between."""
+    scale. The monocular depth's scale drifts, as the network's guess away from the rig's
+    samples does; where the samples reach, the pass stands, and nothing jumps between."""
     gt = ev.heldout_scene(3)["depth"][0].astype(np.float32)          # (240, 320) metres
     h, w = gt.shape
     _, xx = np.mgrid[0:h, 0:w]
@@ -245,7 +244,6 @@ def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
     d = cv2.distanceTransform((~samples).astype(np.uint8), cv2.DIST_L2, 3)   # px to the nearest sample
     near = d < TUNING.samples_reach[0] * w - 1
     assert near.mean() > 0.2
-    field = composition.local_scale_field(mono, full, samples)
     np.testing.assert_allclose(out[near], full[near], rtol=1e-5)
     np.testing.assert_allclose(out[samples], full[samples], rtol=1e-6)     # the samples are kept
     # the right third, far from every sample: mono's shape (drift included) at one scale, the
@@ -256,8 +254,6 @@ def test_far_from_sparse_samples_the_monocular_shape_takes_their_scale():
     assert k.std() / k.mean() < 0.01
     assert abs(k.mean() * 3.0 - 1 / np.median(drift[samples])) < 0.03
     assert np.isfinite(out).all() and (out > 0).all()
-    # the local field follows the drift where the samples are: their own pixels come out right
-    assert np.median(np.abs(mono[samples] * np.exp(field[samples]) / gt[samples] - 1)) < 0.02
     # lengths scale with the samples
     np.testing.assert_allclose(monocular_away_from_samples(mono, 2.0 * full, samples), 2.0 * out, rtol=1e-5)
 

@@ -273,7 +273,7 @@ class Reconstructor:
     def _stage_compose(self, st):
         # Sparse samples (wide baselines: not a stereo pair's dense matching) pin the network
         # only near them; farther out it extrapolates the nearest ones, and the shape prior,
-        # scaled to the samples around, is better. Views without samples take the prior's
+        # at the samples' scale, is better. Views without samples take the prior's
         # shape whole, at the network's median depth. Without a prior, from images alone, the
         # first pass's shape stands in. From images alone the samples rest on matched poses, a
         # few degrees off: there the prior keeps its shape whole at their median scale.

@@ -116,8 +116,6 @@ class Tuning:
     stereo_scale_samples: int = 20        # triangulated features on a stereo pair's left view that set its scale
     stereo_near_margin: float = 1.5       # the sweep starts this many times nearer than the nearest sample
     stereo_sample_quantiles: tuple = (0.01, 0.99)   # quantiles of the samples taken as nearest and farthest
-    scale_field_sigma: float = 0.04       # of the long side: reach of one sample's local scale
-    scale_field_floor: float = 1e-3       # sample weight (of its densest) below which the median scale takes over
     samples_reach: tuple = (0.1, 0.15)    # of the long side: the samples' pass counts to the first, the prior alone from the second
     sample_accuracy: tuple = ((0.0, 0.95), (0.0125, 0.88), (0.035, 0.54), (0.075, 0.39), (0.125, 0.32),
                               (0.2, 0.32), (0.32, 0.30), (0.5, 0.30))   # (distance to the nearest sample of the long side, accuracy)
