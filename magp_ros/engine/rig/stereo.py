@@ -47,8 +47,8 @@ def side_by_side(T0, T1):
 def paired_views(T, views):
     """The views among `views` (cam_to_world T[i] given) that form a side-by-side pair with
     another of them, either way round."""
-    return {a for a in views for b in views
-            if a != b and T[a] is not None and T[b] is not None and (side_by_side(T[a], T[b]) or side_by_side(T[b], T[a]))}
+    return {a for a in views for b in views if a != b and T[a] is not None and T[b] is not None
+            and (side_by_side(T[a], T[b]) or side_by_side(T[b], T[a]))}
 
 
 def rectification(K0, K1, T0, T1):
