@@ -50,11 +50,10 @@ class Plan:
 
     @classmethod
     def from_inputs(cls, K, cam_to_world, depth, *, triangulate=True, relpose=True, mono=True,
-                    points=True, stereo_pair=None):
-        """K, cam_to_world, depth: per view, None where not given. `stereo_pair(T_a, T_b)`: True
-        when two poses form a side-by-side stereo pair (default: `rig.stereo.side_by_side`)."""
-        if stereo_pair is None:
-            from magp_ros.engine.rig.stereo import side_by_side as stereo_pair
+                    points=True):
+        """K, cam_to_world, depth: per view, None where not given."""
+        from magp_ros.engine.rig.stereo import paired_views
+
         v = len(K)
         posed = [i for i in range(v) if cam_to_world[i] is not None]
         no_depth = [i for i in range(v) if depth[i] is None]
@@ -62,8 +61,7 @@ class Plan:
             case = Case.RGBD
         elif len(posed) == v:
             rgb = [i for i in no_depth if K[i] is not None]
-            pair = any(stereo_pair(cam_to_world[a], cam_to_world[b]) for a in rgb for b in rgb if a != b)
-            case = Case.POSED_STEREO if pair else Case.POSED_RGB
+            case = Case.POSED_STEREO if paired_views(cam_to_world, rgb) else Case.POSED_RGB
         elif posed or len(no_depth) < v:
             case = Case.PARTLY_POSED
         else:
