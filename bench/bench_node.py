@@ -107,6 +107,8 @@ def params_yaml(path, s, args):
         lines.append(f'    num_threads: {args.threads}')
     if args.queue_depth:
         lines.append(f'    queue_depth: {args.queue_depth}')
+    if getattr(args, 'sets_in_flight', 0):
+        lines.append(f'    sets_in_flight: {args.sets_in_flight}')
     with open(path, 'w') as f:
         f.write('\n'.join(lines) + '\n')
 
@@ -452,6 +454,8 @@ def main():
     ap.add_argument('--threads', type=int, default=0, help="node's num_threads (0: default)")
     ap.add_argument('--queue-depth', type=int, default=0,
                     help="node's queue_depth (0: its default)")
+    ap.add_argument('--sets-in-flight', type=int, default=0,
+                    help="node's sets_in_flight (0: its default)")
     ap.add_argument('--min-frame-period', type=float, default=0.05,
                     help='node parameter min_frame_period (s); the README\'s recommended '
                          '0.75 x the frame period (0 = wait for the next frame, as '

@@ -38,7 +38,7 @@ FLAT_OUT_HZ = 20.0          # the node's min_frame_period (0.05 s) caps it at 20
 def run(rig, rate, opts):
     a = types.SimpleNamespace(
         rig=rig, cameras=bn.cameras(rig), size=opts.size, rate=rate, seconds=opts.seconds,
-        warmup=opts.warmup, weights='', threads=0, queue_depth=0, min_frame_period=0.05,
+        warmup=opts.warmup, weights='', threads=0, queue_depth=0, sets_in_flight=opts.sets_in_flight, min_frame_period=0.05,
         shm=True, quick=False, depth_cameras=bn.depth_cameras(rig))
     res = bn.bench(a)
     d = res['details']
@@ -73,6 +73,8 @@ def main():
     ap.add_argument('--seconds', type=float, default=12.0, help='measured seconds a run')
     ap.add_argument('--warmup', type=float, default=6.0, help='seconds before measuring')
     ap.add_argument('--quick', action='store_true', help='short runs (smoke test)')
+    ap.add_argument('--sets-in-flight', type=int, default=0,
+                    help="node's sets_in_flight (0: its default)")
     ap.add_argument('--json', help='write the results here')
     opts = ap.parse_args()
     opts.size = tuple(int(v) for v in opts.size.lower().split('x'))

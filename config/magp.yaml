@@ -18,6 +18,7 @@
     min_frame_period: 0.0         # s; 0 = wait for the next frame to close a set
     max_rate: 0.0                 # Hz; 0 = as fast as the model runs
     queue_depth: 2                # sets waiting for the model; 1 = only the newest
+    sets_in_flight: 0             # sets the model works on at once; 0 = 2 with a core to spare
     resolution: 0                 # model input width (px); 0 = the model's default
     weights: ""                   # "" = shipped weights
     device: cpu

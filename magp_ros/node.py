@@ -5,9 +5,9 @@
 
 Thin around `magp_ros.pipeline`: parameters (`magp_ros.params`), one subscription per camera
 input (sensor-data QoS, relative topics so ``__ns`` and remapping work), an `InputAssembler` on
-the executor thread, and a worker thread running the `Pipeline` on complete sets in order
-(callbacks never wait for the model; at most ``queue_depth`` sets wait, and one pushed out
-before the worker takes it counts as dropped). Diagnostics on /diagnostics at 1 Hz. Bad input
+the executor thread, and ``sets_in_flight`` worker threads running the `Pipeline` on complete
+sets, taken and published in order (callbacks never wait for the model; at most
+``queue_depth`` sets wait, and one pushed out before a worker takes it counts as dropped). Diagnostics on /diagnostics at 1 Hz. Bad input
 is logged, throttled per topic and problem, and never stops the node.
 
 `magp_ros.params.RUNTIME_PARAMS` (slop, min_frame_period, max_rate, queue_depth, cloud_stride,
@@ -36,7 +36,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 import msg_adapters
 from magp_ros.params import NODE_NAME, RUNTIME_PARAMS, declare_parameters
 from magp_ros.assembler import InputAssembler, Problem, SetQueue, SkippedSet
-from magp_ros.pipeline import Pipeline, make_reconstructor, output_topics
+from magp_ros.pipeline import Pipeline, default_sets_in_flight, make_reconstructor, output_topics
 
 __all__ = ['MagpNode', 'main']
 
@@ -80,7 +80,12 @@ class MagpNode(Node):
         self.params = p = declare_parameters(self)
         log = self.get_logger()
         log.info(f'loading the model (weights: {p.weights or "shipped"}, device: {p.device})')
-        self.pipeline = Pipeline(make_reconstructor(p), p, classes=None)
+        rec = make_reconstructor(p)
+        # one Pipeline per worker around the one model: each worker's set runs with the
+        # parameters it was taken with
+        n_workers = p.sets_in_flight or default_sets_in_flight(p.num_threads)
+        self._pipelines = [Pipeline(rec, p, classes=None) for _ in range(n_workers)]
+        self.pipeline = self._pipelines[0]
         self.assembler = InputAssembler(p, report=self._report)
 
         self._lock = threading.Lock()
@@ -95,7 +100,7 @@ class MagpNode(Node):
         self.sets_dropped = 0          # pushed out of the worker's queue before being processed
         self.sets_skipped = 0          # refused by the pipeline (bad input) or failed
         self.sets_published = 0
-        self._busy = False             # the worker is processing a set
+        self._in_flight = 0            # sets the workers are processing
         self._received = {}            # topic -> messages received (total)
         self._bad_stamps = 0           # messages dropped before the assembler (bad stamp)
         self._last_image = {}          # camera -> last image stamp (ns), for forward jumps
@@ -131,8 +136,15 @@ class MagpNode(Node):
         # reach the pipeline between two sets, never during one.
         self._worker_params = p
         self._stopping = False
-        self._worker = threading.Thread(target=self._work, name='magp_worker', daemon=True)
-        self._worker.start()
+        self._last_start = None        # when a worker last took a set (max_rate spacing)
+        # Sets are numbered as the workers take them and published in that order: a worker
+        # whose set finishes first waits for its predecessor's turn to end.
+        self._taken = 0
+        self._turn = 0
+        self._workers = [threading.Thread(target=self._work, args=(pipe,), name=f'magp_worker{i}',
+                                          daemon=True) for i, pipe in enumerate(self._pipelines)]
+        for w in self._workers:
+            w.start()
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         # Wall-clock timer: diagnostics keep coming under use_sim_time without /clock.
@@ -237,16 +249,14 @@ class MagpNode(Node):
 
     # -- worker thread ------------------------------------------------------------------------
 
-    def _work(self):
-        next_start = 0.0
-        last_start = None
+    def _work(self, pipeline):
         while True:
             with self._cond:
                 while not self._stopping:
                     p = self._worker_params
                     period = 1.0 / p.max_rate if p.max_rate > 0 else 0.0
-                    if last_start is not None:   # max_rate may have changed meanwhile
-                        next_start = last_start + period
+                    # max_rate may have changed meanwhile
+                    next_start = 0.0 if self._last_start is None else self._last_start + period
                     now = time.monotonic()
                     if self._pending and now >= next_start:
                         break
@@ -258,12 +268,15 @@ class MagpNode(Node):
                 item, dropped = self._pending.take(newest=period > 0)
                 self.sets_dropped += dropped
                 input_set, queued, sync_s, arrival_s = item
-                self._busy = True
-                self.pipeline.params = p     # cloud_stride, publish_tokens: from this set on
-            start = last_start = time.monotonic()
+                ticket, self._taken = self._taken, self._taken + 1
+                self._in_flight += 1
+                start = self._last_start = time.monotonic()
+                pipeline.params = p     # cloud_stride, publish_tokens: from this set on
             published = False
             try:
-                published = self._run(input_set, sync_s, start - queued, arrival_s)
+                result = self._process(pipeline, input_set)
+                if self._wait_for_turn(ticket) and result is not None:
+                    published = self._publish(result, sync_s, start - queued, arrival_s)
             except Exception as exc:  # noqa: BLE001 - the node must outlive any one set
                 if self._stopping or not rclpy.ok(context=self.context):
                     return
@@ -274,21 +287,37 @@ class MagpNode(Node):
             finally:
                 # Counted together with leaving the worker, so a diagnostics snapshot never
                 # sees a set twice (in flight and done) or not at all.
+                # A skipped or failed set ends its turn in order too.
                 with self._cond:
-                    self._busy = False
+                    while self._turn < ticket and not self._stopping:
+                        self._cond.wait()
+                    self._turn = ticket + 1
+                    self._in_flight -= 1
                     if published:
                         self.sets_published += 1
                     else:
                         self.sets_skipped += 1
+                    self._cond.notify_all()
 
-    def _run(self, input_set, sync_s, queue_s, arrival_s):
-        """Process and publish one set; True if published, False if skipped."""
+    def _wait_for_turn(self, ticket):
+        """Wait until every set taken before this one is published or skipped; False when the
+        node stops meanwhile."""
+        with self._cond:
+            while self._turn < ticket and not self._stopping:
+                self._cond.wait()
+            return not self._stopping
+
+    def _process(self, pipeline, input_set):
+        """The set's `PipelineResult`, or None when it is skipped (its problems reported)."""
         try:
-            result = self.pipeline.process(input_set)
+            return pipeline.process(input_set)
         except SkippedSet as exc:
             for problem in exc.problems:
                 self._report(problem)
-            return False
+            return None
+
+    def _publish(self, result, sync_s, queue_s, arrival_s):
+        """Publish one processed set; True when published."""
         for problem in result.problems:
             self._report(problem)
         t0 = time.perf_counter()
@@ -311,11 +340,12 @@ class MagpNode(Node):
         return True
 
     def stop(self):
-        """Stop the worker (waits for the set in progress)."""
+        """Stop the workers (waits for the sets in progress)."""
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
-        self._worker.join(timeout=10.0)
+        for w in self._workers:
+            w.join(timeout=10.0)
 
     # -- problems and diagnostics -------------------------------------------------------------
 
@@ -350,7 +380,7 @@ class MagpNode(Node):
         with self._cond:
             published, dropped, skipped = (self.sets_published, self.sets_dropped,
                                            self.sets_skipped)
-            in_flight = len(self._pending) + int(self._busy)
+            in_flight = len(self._pending) + self._in_flight
             waiting = len(self._pending)
         queues = self.assembler.queue_sizes()
         kv = []

@@ -56,6 +56,7 @@ _SUBSCRIPTIONS = 'needs a restart (the subscriptions are built at start)'
 _MODEL = 'needs a restart (the model is loaded at start)'
 _PUBLISHERS = 'needs a restart (the publishers are created at start)'
 _FRAMES = 'needs a restart (the extrinsics and pose topics are given in it)'
+_WORKERS = 'needs a restart (the worker threads are started at start)'
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,12 @@ SPECS = (
               'rides out one slow set without a drop when the model keeps up on average.',
               '1 to 100',
               range=(1, 100), restart=''),
+    ParamSpec('sets_in_flight', 'integer', 0,
+              'Sets the model works on at once, each on its own thread; outputs are still '
+              'published in stamp order. Overlapping one set\'s feature matching with another\'s '
+              'network raises the rate a posed RGB rig sustains on a small CPU; 0 = 2 where '
+              'there are at least 2 cores, else 1.', '0 to 8',
+              range=(0, 8), restart=_WORKERS),
     ParamSpec('resolution', 'integer', 0,
               'Model input width in pixels (height follows the images\' aspect ratio, both '
               'rounded to the patch size); 0 = the model\'s default.', '>= 0',
@@ -223,6 +230,7 @@ class Params:
     min_frame_period: float = 0.0
     max_rate: float = 0.0
     queue_depth: int = 2
+    sets_in_flight: int = 0
     resolution: int = 0
     weights: str = ''
     device: str = 'cpu'

@@ -32,8 +32,8 @@ from magp_ros.engine.geometry import scale_intrinsics
 from msg_adapters import MessageFormatError
 from magp_ros.assembler import CameraInput, Problem, SkippedSet
 
-__all__ = ['OUTPUT_TYPES', 'Pipeline', 'PipelineResult', 'confidence_to_accuracy', 'make_reconstructor',
-           'output_topics']
+__all__ = ['OUTPUT_TYPES', 'Pipeline', 'PipelineResult', 'confidence_to_accuracy', 'default_sets_in_flight',
+           'make_reconstructor', 'output_topics']
 
 
 class PipelineResult(list):
@@ -62,6 +62,15 @@ def default_threads():
     core stalls whenever another process holds one (2 cores, one busy: 2 threads took 1.5 s a
     forward, 1 thread 64 ms)."""
     return max(1, (os.cpu_count() or 1) - 1)
+
+
+def default_sets_in_flight(num_threads=0):
+    """Sets the node works on at once when `sets_in_flight` is 0: 2 where the model's threads
+    (`num_threads`, 0 = `default_threads()`) leave a core for a second set, else 1. A second set
+    fills the core the first leaves idle while it matches features or waits on a helper thread;
+    two OpenMP teams sharing the cores would stall each other, so a model on every core runs
+    alone."""
+    return min(2, max(1, (os.cpu_count() or 1) // (num_threads or default_threads())))
 
 
 def make_reconstructor(params):

@@ -145,6 +145,26 @@ def test_diagnostics(rig, scene):
     assert int(values['sets published']) > 10
 
 
+def test_sets_come_out_in_stamp_order_when_a_later_one_finishes_first(rig):
+    # The test node runs two sets at once (one model thread on a machine with at least two
+    # cores). A set without depth goes through the rig's feature matching; the set after it,
+    # with depth, is done much sooner and must still be published after it.
+    base = time.time_ns()
+    stamps = []
+    for i in range(8):
+        st = base + i * 60 * MS
+        kinds = ('camera_info', 'image') if i % 2 == 0 else ('camera_info', 'image', 'depth')
+        rig.publish(st, kinds=kinds)
+        stamps.append(st)
+        time.sleep(0.02)
+    rig.publish(base + 8 * 60 * MS)                    # completes the last set
+    assert rig.wait_for(lambda: len(rig.stamps_out('/magp/poses', stamps)) >= 4, 60)
+    time.sleep(1.0)                                    # anything still in flight
+    for topic in ('/magp/poses', '/magp/points', '/head/magp/depth'):
+        got = [st for st, _, _ in rig.outputs(topic) if st in set(stamps)]
+        assert len(got) >= 4 and got == sorted(got), (topic, [(st - base) // MS for st in got])
+
+
 def test_sigint_exits_cleanly(rig, node):
     assert node.alive()
     code = node.stop(signal.SIGINT)

@@ -85,7 +85,7 @@ def test_descriptors_say_what_can_change_while_running():
             assert ('needs a restart' in d.additional_constraints) == d.read_only, spec.name
         ranges = {s.name: s.range for s in SPECS if s.range}
         assert set(ranges) == {'slop', 'min_frame_period', 'max_rate', 'queue_depth',
-                               'cloud_stride'}
+                               'cloud_stride', 'sets_in_flight'}
         for name, (lo, hi) in ranges.items():
             d = node.describe_parameter(name)
             r = (d.integer_range or d.floating_point_range)[0]

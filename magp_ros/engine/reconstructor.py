@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import os
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +30,7 @@ from magp_ros.engine.rig.fill import depth_prior
 from magp_ros.engine.tuning import TUNING
 
 DEFAULT_RESOLUTION = 192  # model input width; height follows the aspect ratio
+_POOL_LOCK = threading.Lock()
 
 
 def limit_threads(n):
@@ -116,10 +118,11 @@ class Reconstructor:
     def _prior_pool(self):
         """One helper thread, made in the process that uses it (a pool inherited through fork
         has no thread and would never run the work)."""
-        if self._pool_pid != os.getpid():
-            self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="magp_prior")
-            self._pool_pid = os.getpid()
-        return self._pool
+        with _POOL_LOCK:     # (calls may come from several threads: magp_node's sets_in_flight)
+            if self._pool_pid != os.getpid():
+                self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="magp_prior")
+                self._pool_pid = os.getpid()
+            return self._pool
 
     def _cast_weights_bf16(self):
         """Store the Linear and Conv2d weights that run under bf16 autocast in bf16, so autocast
