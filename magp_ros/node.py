@@ -7,8 +7,9 @@ Thin around `magp_ros.pipeline`: parameters (`magp_ros.params`), one subscriptio
 input (sensor-data QoS, relative topics so ``__ns`` and remapping work), an `InputAssembler` on
 the executor thread, and ``sets_in_flight`` worker threads running the `Pipeline` on complete
 sets, taken and published in order (callbacks never wait for the model; at most
-``queue_depth`` sets wait, and one pushed out before a worker takes it counts as dropped). Diagnostics on /diagnostics at 1 Hz. Bad input
-is logged, throttled per topic and problem, and never stops the node.
+``queue_depth`` sets wait, and one pushed out before a worker takes it counts as dropped).
+Diagnostics on /diagnostics at 1 Hz. Bad input is logged, throttled per topic and problem,
+and never stops the node.
 
 `magp_ros.params.RUNTIME_PARAMS` (slop, min_frame_period, max_rate, queue_depth, cloud_stride,
 publish_tokens) can be set while the node runs (``ros2 param set``); the others are read-only.
@@ -130,7 +131,7 @@ class MagpNode(Node):
                                          self._make_callback(cam, kind, topic),
                                          qos_profile_sensor_data)
 
-        self._cond = threading.Condition()
+        self._cond = threading.Condition(threading.RLock())
         self._pending = SetQueue(p.queue_depth)   # (set, queued, sync_s, arrival_s)
         # What the worker runs the next set with (under _cond): runtime parameter changes
         # reach the pipeline between two sets, never during one.
@@ -192,7 +193,7 @@ class MagpNode(Node):
                 self._pending.take()
                 self.sets_dropped += 1
             self._worker_params = p
-            self._cond.notify()
+            self._cond.notify_all()
         self.params = p
         self.get_logger().info(
             'parameters set: ' + ', '.join(f'{k}={v!r}' for k, v in sorted(changes.items())))
@@ -245,7 +246,7 @@ class MagpNode(Node):
         with self._cond:
             self.sets_dropped += self._pending.put((input_set, time.monotonic(), sync_s,
                                                     arrival_s))
-            self._cond.notify()
+            self._cond.notify_all()
 
     # -- worker thread ------------------------------------------------------------------------
 
@@ -289,8 +290,7 @@ class MagpNode(Node):
                 # sees a set twice (in flight and done) or not at all.
                 # A skipped or failed set ends its turn in order too.
                 with self._cond:
-                    while self._turn < ticket and not self._stopping:
-                        self._cond.wait()
+                    self._wait_for_turn(ticket)
                     self._turn = ticket + 1
                     self._in_flight -= 1
                     if published:
@@ -301,7 +301,7 @@ class MagpNode(Node):
 
     def _wait_for_turn(self, ticket):
         """Wait until every set taken before this one is published or skipped; False when the
-        node stops meanwhile."""
+        node stops meanwhile. (`_cond`'s lock is reentrant: callers may hold it.)"""
         with self._cond:
             while self._turn < ticket and not self._stopping:
                 self._cond.wait()
