@@ -248,7 +248,7 @@ class MagpNode(Node):
                                                     arrival_s))
             self._cond.notify_all()
 
-    # -- worker thread ------------------------------------------------------------------------
+    # -- worker threads -----------------------------------------------------------------------
 
     def _work(self, pipeline):
         while True:

@@ -32,8 +32,8 @@ from magp_ros.engine.geometry import scale_intrinsics
 from msg_adapters import MessageFormatError
 from magp_ros.assembler import CameraInput, Problem, SkippedSet
 
-__all__ = ['OUTPUT_TYPES', 'Pipeline', 'PipelineResult', 'confidence_to_accuracy', 'default_sets_in_flight',
-           'make_reconstructor', 'output_topics']
+__all__ = ['OUTPUT_TYPES', 'Pipeline', 'PipelineResult', 'confidence_to_accuracy',
+           'default_sets_in_flight', 'make_reconstructor', 'output_topics']
 
 
 class PipelineResult(list):
