@@ -107,7 +107,7 @@ def params_yaml(path, s, args):
         lines.append(f'    num_threads: {args.threads}')
     if args.queue_depth:
         lines.append(f'    queue_depth: {args.queue_depth}')
-    if getattr(args, 'sets_in_flight', 0):
+    if args.sets_in_flight:
         lines.append(f'    sets_in_flight: {args.sets_in_flight}')
     with open(path, 'w') as f:
         f.write('\n'.join(lines) + '\n')

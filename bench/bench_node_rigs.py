@@ -38,8 +38,8 @@ FLAT_OUT_HZ = 20.0          # the node's min_frame_period (0.05 s) caps it at 20
 def run(rig, rate, opts):
     a = types.SimpleNamespace(
         rig=rig, cameras=bn.cameras(rig), size=opts.size, rate=rate, seconds=opts.seconds,
-        warmup=opts.warmup, weights='', threads=0, queue_depth=0, sets_in_flight=opts.sets_in_flight, min_frame_period=0.05,
-        shm=True, quick=False, depth_cameras=bn.depth_cameras(rig))
+        warmup=opts.warmup, weights='', threads=0, queue_depth=0, sets_in_flight=opts.sets_in_flight,
+        min_frame_period=0.05, shm=True, quick=False, depth_cameras=bn.depth_cameras(rig))
     res = bn.bench(a)
     d = res['details']
     return {'rate_in': rate, 'published_share': d['published_share'], 'dropped_share': d['dropped_share'],
