@@ -154,7 +154,8 @@ class MagpNode(Node):
         resolved = [self.resolve_topic_name(t) for t in self._input_topics]
         log.info(f'ready: cameras {list(p.cameras)}, inputs {resolved}, outputs '
                  f'{[self.resolve_topic_name(t) for t in self._pubs]} in '
-                 f'{p.world_frame!r}; model input {self.pipeline.rec.input_size}')
+                 f'{p.world_frame!r}; model input {self.pipeline.rec.input_size}, '
+                 f'{len(self._workers)} set(s) in flight')
 
     # -- runtime parameters (executor thread) -------------------------------------------------
 

@@ -6,6 +6,7 @@ The node uses the shipped weights. MAGP_TEST_WEIGHTS=PATH (or 'random') points i
 weights while developing; the metric checks without depth then fail for untrained weights.
 """
 
+import os
 import signal
 import time
 
@@ -145,10 +146,12 @@ def test_diagnostics(rig, scene):
     assert int(values['sets published']) > 10
 
 
-def test_sets_come_out_in_stamp_order_when_a_later_one_finishes_first(rig):
+def test_sets_come_out_in_stamp_order_when_a_later_one_finishes_first(rig, node):
     # The test node runs two sets at once (one model thread on a machine with at least two
     # cores). A set without depth goes through the rig's feature matching; the set after it,
     # with depth, is done much sooner and must still be published after it.
+    if (os.cpu_count() or 1) >= 2:
+        assert '2 set(s) in flight' in node.log(), node.log()
     base = time.time_ns()
     stamps = []
     for i in range(8):
