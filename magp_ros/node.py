@@ -278,7 +278,8 @@ class MagpNode(Node):
             try:
                 result = self._process(pipeline, input_set)
                 if self._wait_for_turn(ticket) and result is not None:
-                    published = self._publish(result, sync_s, start - queued, arrival_s)
+                    self._publish(result, sync_s, start - queued, arrival_s)
+                    published = True
             except Exception as exc:  # noqa: BLE001 - the node must outlive any one set
                 if self._stopping or not rclpy.ok(context=self.context):
                     return
@@ -318,7 +319,7 @@ class MagpNode(Node):
             return None
 
     def _publish(self, result, sync_s, queue_s, arrival_s):
-        """Publish one processed set; True when published."""
+        """Publish one processed set and count its timings."""
         for problem in result.problems:
             self._report(problem)
         t0 = time.perf_counter()
@@ -338,7 +339,6 @@ class MagpNode(Node):
             st.stage('publish', publish_s)
             self._missing = result.missing
             self._scale_reliable = result.scale_reliable
-        return True
 
     def stop(self):
         """Stop the workers (waits for the sets in progress)."""
