@@ -141,9 +141,9 @@ SPECS = (
               range=(1, 100), restart=''),
     ParamSpec('sets_in_flight', 'integer', 0,
               'Sets the model works on at once, each on its own thread; outputs are still '
-              'published in stamp order. Overlapping one set\'s feature matching with another\'s '
-              'network raises the rate a posed RGB rig sustains on a small CPU; 0 = 2 where '
-              'there are at least 2 cores, else 1.', '0 to 8',
+              'published in the order the sets were taken. A second set uses the core one '
+              'model thread leaves idle, at some latency per set; 0 = 2 where the cores are at '
+              'least twice num_threads, else 1.', '0 to 8',
               range=(0, 8), restart=_WORKERS),
     ParamSpec('resolution', 'integer', 0,
               'Model input width in pixels (height follows the images\' aspect ratio, both '
