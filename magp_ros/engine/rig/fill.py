@@ -96,32 +96,34 @@ def linear_inverse_fill(depth, valid, filled_nn, max_ratio=None, image=None):
         xr = np.where(A < 0, np.minimum(xr, q), xr)
         xr = np.where((A == 0) & (B < 0), xl - 1, xr)
     span = np.maximum(xr - xl + 1, 0)
+    # along a span 1/depth is affine in u: val = c0 + c1 u, from the barycentric numerators at
+    # the span's row (exact integers) divided by the triangle's doubled area
+    inv = (1.0 / depth[v, u].astype(np.float64))[tri.simplices]             # (T,3)
+    g1, g2 = inv[rt, 1] - inv[rt, 0], inv[rt, 2] - inv[rt, 0]
+    d = den[rt].astype(np.float64)
+    c1 = (g1 * e1y - g2 * e0y) / d
+    c0 = inv[rt, 0] + (g2 * (e0x * ry) - g1 * (e1x * ry)) / d - c1 * ax
+    w = depth.shape[1]
     pr = np.repeat(np.arange(len(span)), span)
     qu = xl[pr] + np.arange(int(span.sum())) - np.repeat(np.cumsum(span) - span, span)
-    qv = y[pr]
-    keep = ~valid[qv, qu]
-    pr, qu, qv = pr[keep], qu[keep], qv[keep]
-    s = rt[pr]
-    # barycentric coordinates as before (exact integer numerators, one rounding each)
-    r0, r1 = qu - a[s, 0], qv - a[s, 1]
-    l1 = (r0 * e1[s, 1] - e1[s, 0] * r1) / den[s]
-    l2 = (e0[s, 0] * r1 - r0 * e0[s, 1]) / den[s]
-    inv = (1.0 / depth[v, u].astype(np.float64))[tri.simplices]             # (T,3)
-    val = (inv[s, 0] * (1 - l1 - l2) + inv[s, 1] * l1) + inv[s, 2] * l2   # sum(1)'s order
+    idx = y[pr] * w + qu
+    val = c0[pr] + c1[pr] * qu
     if image is not None:
         # across a depth edge a blend belongs to neither surface; the pixel is on the side of
         # the vertex that looks like it
-        edge = np.flatnonzero(~smooth[s])
+        edge = np.flatnonzero(~smooth[rt[pr]])
         if len(edge):
             rgb = np.asarray(image, np.float32).reshape(-1, 3)
-            w = depth.shape[1]
-            corner = tri.simplices[s[edge]]                                   # (E,3) sample indices
-            diff = rgb[(v[corner] * w + u[corner])] - rgb[qv[edge] * w + qu[edge]][:, None]
+            s = rt[pr[edge]]
+            corner = tri.simplices[s]                                         # (E,3) sample indices
+            diff = rgb[v[corner] * w + u[corner]] - rgb[idx[edge]][:, None]
             pick = np.einsum("ekc,ekc->ek", diff, diff).argmin(1)
-            val[edge] = inv[s[edge], pick]
+            val[edge] = inv[s, pick]
     out = filled_nn.copy()
+    flat = out.reshape(-1)
     ok = val > 0
-    out[qv[ok], qu[ok]] = (1.0 / val[ok]).astype(np.float32)
+    flat[idx[ok]] = (1.0 / val[ok]).astype(np.float32)
+    flat[valid.reshape(-1)] = filled_nn[valid]       # measured pixels stay as measured
     return out
 
 
