@@ -68,11 +68,17 @@ def node_command():
     return [sys.executable, '-m', 'magp_ros.node']
 
 
-def scene(width, height, rig='rgbd'):
+def scene(width, height, rig='rgbd', seed=None):
     """The rig's held scene: seed 1's tabletop for RGB-D, else the first tabletop seed that
-    draws the rig (the same scene whatever the image size)."""
+    draws the rig (the same scene whatever the image size). `seed`: that seed's scene of any
+    kind instead, which must draw the rig."""
     from magp_ros.training.synth import sample_views
     views, want, _ = RIGS[rig]
+    if seed is not None:
+        s = sample_views(seed, views, width, height)
+        if want is not None and s['rig'] != want:
+            raise ValueError(f'scene seed {seed} draws a {s["rig"]} rig, not {want}')
+        return s
     if want is None:
         return sample_views(seed=1, n_views=views, width=width, height=height, kind='tabletop')
     for seed in range(1, 200):
@@ -123,7 +129,7 @@ def cameras_main(args):
     import msg_adapters as ma
 
     w, h = args.size
-    s = scene(w, h, args.rig)
+    s = scene(w, h, args.rig, args.scene_seed)
     rclpy.init()
     node = rclpy.create_node('magp_bench_cameras')
     msgs, pubs = {}, {}
@@ -292,7 +298,7 @@ def bench(args):
     tmp = tempfile.mkdtemp(prefix='magp_bench_node_')
     w, h = args.size
     params = os.path.join(tmp, 'params.yaml')
-    params_yaml(params, scene(w, h, args.rig), args)
+    params_yaml(params, scene(w, h, args.rig, args.scene_seed), args)
     log_path = os.path.join(tmp, 'magp_node.log')
     node_log = open(log_path, 'wb')
     node = subprocess.Popen(node_command() + ['--ros-args', '--params-file', params], env=env,
@@ -309,7 +315,8 @@ def bench(args):
         cams = subprocess.Popen([sys.executable, HERE, '--cameras-process', '--seconds',
                                  str(total), '--rate', str(args.rate), '--size',
                                  f'{w}x{h}', '--rig', args.rig,
-                                 '--depth-cameras', ','.join(args.depth_cameras)],
+                                 '--depth-cameras', ','.join(args.depth_cameras)]
+                                + ([] if args.scene_seed is None else ['--scene-seed', str(args.scene_seed)]),
                                 env=env, stdout=subprocess.PIPE, text=True)
         if cams.stdout.readline().strip() != 'READY':
             raise RuntimeError('camera process failed to start')
@@ -404,7 +411,7 @@ def bench(args):
         'load': {'before': load_before, 'after': load_after},
         'machine': bu.machine_info(),
         'details': {
-            'config': {'rig': args.rig, 'cameras': args.cameras, 'depth_cameras': args.depth_cameras,
+            'config': {'rig': args.rig, 'scene_seed': args.scene_seed, 'cameras': args.cameras, 'depth_cameras': args.depth_cameras,
                        'size': [w, h], 'rate_hz': args.rate,
                        'seconds': args.seconds, 'warmup_s': args.warmup,
                        'min_frame_period': args.min_frame_period, 'shm_profile': args.shm,
@@ -471,6 +478,9 @@ def main():
                     help=f'with --rig rgbd: cameras that publish depth, comma-separated (default: '
                          f'all of {",".join(CAMERAS)}; e.g. {CAMERAS[0]} for an RGB-D head and an '
                          f'RGB wrist, "" for RGB only); the rest publish image and camera info only')
+    ap.add_argument('--scene-seed', type=int, default=None,
+                    help="this seed's synthetic scene (any kind; it must draw the rig) instead "
+                         "of the rig's held scene")
     ap.add_argument('--quick', action='store_true', help='short run (smoke test)')
     ap.add_argument('--json', help='write the results here')
     ap.add_argument('--cameras-process', action='store_true', help=argparse.SUPPRESS)
