@@ -145,3 +145,38 @@ def test_a_third_camera_on_the_bar_keeps_its_own_triangulated_depth():
     assert own.sum() >= 20, own.sum()
     frac, e = _errors(np.where(own, rd[2][0], np.nan), views[2]["depth"])
     assert np.median(e) < 0.03, np.median(e)
+
+
+def test_a_pair_matched_at_the_wrong_disparity_is_caught_by_its_features():
+    from magp_ros.engine.rig.depth import agrees_with_features
+    from magp_ros.engine.tuning import TUNING
+
+    h, w = 48, 64
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(1.0, 3.0, (h, w)).astype(np.float32)
+    r, c = np.divmod(rng.choice(h * w, 40, replace=False), w)      # 40 features on distinct pixels
+    uv = np.column_stack([c, r]).astype(np.float64)
+    z = gt[r, c].astype(np.float64)
+    assert agrees_with_features(gt, uv, z)
+    assert agrees_with_features(gt * 1.1, uv, z)                   # a small bias: the scale fixes it
+    assert not agrees_with_features(gt * 0.6, uv, z)                # rows matched too far
+    half = gt.copy()
+    half[:, : w // 2] *= 0.6                                       # a wrong half can be local
+    assert agrees_with_features(half, uv, z) == (np.mean(uv[:, 0] >= w // 2 - 0.5) > 0.5)
+    few = np.full_like(gt, np.nan)
+    few[r[: TUNING.tri_min_points - 1], c[: TUNING.tri_min_points - 1]] = z[: TUNING.tri_min_points - 1]
+    assert not agrees_with_features(few, uv, z)                     # too few to tell: not verified
+
+
+def test_an_out_of_family_pair_that_semi_global_matching_gets_wrong_is_not_published_as_reliable():
+    # an independent renderer's corridor, where the pair's rows match at about 1.6x the true
+    # disparity on both views: either the views' depth holds its scale, or they say it does not
+    from magp_ros.training.oof import KINDS, SPLITS, generate
+
+    s = generate(SPLITS["test"] + 32, KINDS[32 % len(KINDS)], "stereo", True, 192, 256)
+    out = Reconstructor(num_threads=1)(list(s["images"]), K=list(s["K"]), cam_to_world=list(s["cam_to_world"]))
+    for v in range(2):
+        gt = s["depth"][v]
+        m = np.isfinite(gt) & (gt > 0)
+        off = abs(float(np.median(out.depth[v][m] / gt[m])) - 1)
+        assert off <= 0.25 or not out.scale_reliable[v], (v, off)

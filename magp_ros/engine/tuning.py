@@ -35,7 +35,7 @@ class Tuning:
     tri_min_zncc: float = 0.8             # ZNCC a triangulated match's patch must reach on some plane orientation
     tri_plane_tilts: tuple = ((30, 8), (55, 8), (75, 12))   # (tilt degrees, azimuths) of the tried plane normals
     tri_neighbour_k: int = 6              # image neighbours a sample's log depth is compared with
-    tri_neighbour_tol: float = 1.3        # depth ratio to the neighbours' median beyond which a sample is dropped
+    tri_neighbour_tol: float = 1.3        # depth ratio beyond which a sample disagrees with its neighbours' median or a stereo match
     tri_carry_only_fraction: float = 0.3  # valid-pixel share from which a posed view's depth is carried in, not matched
     tri_max_footprint: int = 8            # px: largest square one carried depth pixel covers in the other view
     tri_footprint_slack: float = 0.25     # px: a carried pixel up to 1 + this wide stays one pixel

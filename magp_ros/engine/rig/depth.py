@@ -94,7 +94,8 @@ def stereo_pairs(images, K, T, views, cache):
     (`transfer_depth`). The pair's depth range (searched from a little nearer than the nearest
     sample to twice the farthest) and scale come from the left view's features triangulated
     against the right's on the images downscaled to TUNING.stereo_range_side: the range needs
-    only their quantiles."""
+    only their quantiles. A pair whose left view's matching disagrees with those features
+    (`agrees_with_features`) is left out: its views are triangulated like any other posed views."""
     from magp_ros.engine.rig import stereo
     from magp_ros.engine.rig import triangulate as tri
 
@@ -122,6 +123,8 @@ def stereo_pairs(images, K, T, views, cache):
             if got is None or not np.isfinite(got[0]).any():
                 continue
             da, db = got
+            if not agrees_with_features(da, uv, z):
+                continue                # the views take the feature path of the other views
             # sub-pixel disparities are biased by a scene-dependent 0.3-0.8 %; the triangulated
             # features (sub-pixel keypoints, photometrically checked) are not, and set the scale
             r, c = _pixels(uv, shapes[0])
@@ -137,6 +140,21 @@ def stereo_pairs(images, K, T, views, cache):
             if b not in out:
                 out[b] = db
     return out
+
+
+def agrees_with_features(depth, uv, z):
+    """Whether a stereo view's matched depth (H,W), NaN where unmatched, agrees with its
+    verified features (pixels uv (M,2), depth z (M,)): at least TUNING.tri_min_points of them
+    on matched pixels, more than half of those within a depth ratio of TUNING.tri_neighbour_tol.
+    Rows matched at a wrong disparity mostly agree with the partner view's matching too (the
+    same ambiguity misleads both passes), so only the features, which passed the ratio test
+    and the photometric check, can tell."""
+    r, c = _pixels(uv, depth.shape)
+    at = np.isfinite(depth[r, c])
+    if at.sum() < TUNING.tri_min_points:
+        return False
+    off = np.abs(np.log(z[at] / depth[r[at], c[at]]))
+    return bool(np.median(off) < np.log(TUNING.tri_neighbour_tol))
 
 
 def _range_samples(images, K, T, a, b):
