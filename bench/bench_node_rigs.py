@@ -166,7 +166,7 @@ def main():
         held, calls = call_spread(rig, opts.size, n_spread)
         ms = np.array([c for _, c in calls])
         seed, slow = calls[int(ms.argmax())]
-        spread[rig] = {'held_ms': held, 'calls_ms': dict((str(k), v) for k, v in calls), 'slowest_seed': seed}
+        spread[rig] = {'held_ms': held, 'calls_ms': {str(k): v for k, v in calls}, 'slowest_seed': seed}
         p50, p90 = np.percentile(ms, [50, 90])
         figures.append(F(f'{name}: call on the held scene / on {len(ms)} held-out scenes p50 / p90 / max',
                          f'{held:.0f} / {p50:.0f} / {p90:.0f} / {slow:.0f}', 'ms', note='one set at a time'))

@@ -148,24 +148,27 @@ def test_a_third_camera_on_the_bar_keeps_its_own_triangulated_depth():
 
 
 def test_a_pair_matched_at_the_wrong_disparity_is_caught_by_its_features():
-    from magp_ros.engine.rig.depth import agrees_with_features
+    from magp_ros.engine.rig.depth import agrees_with_features, feature_ratios
     from magp_ros.engine.tuning import TUNING
+
+    def agrees(depth, uv, z):
+        return agrees_with_features(feature_ratios(depth, uv, z))
 
     h, w = 48, 64
     rng = np.random.default_rng(0)
     gt = rng.uniform(1.0, 3.0, (h, w)).astype(np.float32)
-    r, c = np.divmod(rng.choice(h * w, 40, replace=False), w)      # 40 features on distinct pixels
+    r, c = np.divmod(rng.choice(h * w, 40, replace=False), w)   # 40 features, distinct pixels
     uv = np.column_stack([c, r]).astype(np.float64)
     z = gt[r, c].astype(np.float64)
-    assert agrees_with_features(gt, uv, z)
-    assert agrees_with_features(gt * 1.1, uv, z)                   # a small bias: the scale fixes it
-    assert not agrees_with_features(gt * 0.6, uv, z)                # rows matched too far
+    assert agrees(gt, uv, z)
+    assert agrees(gt * 1.1, uv, z)                  # a small bias: the features' scale fixes it
+    assert not agrees(gt * 0.6, uv, z)              # rows matched too far
     half = gt.copy()
-    half[:, : w // 2] *= 0.6                                       # a wrong half can be local
-    assert agrees_with_features(half, uv, z) == (np.mean(uv[:, 0] >= w // 2 - 0.5) > 0.5)
+    half[:, : w // 2] *= 0.6                        # wrong on the left half: the majority decides
+    assert agrees(half, uv, z) == (np.mean(uv[:, 0] >= w // 2 - 0.5) > 0.5)
     few = np.full_like(gt, np.nan)
     few[r[: TUNING.tri_min_points - 1], c[: TUNING.tri_min_points - 1]] = z[: TUNING.tri_min_points - 1]
-    assert not agrees_with_features(few, uv, z)                     # too few to tell: not verified
+    assert not agrees(few, uv, z)                   # too few to tell: not verified
 
 
 def test_an_out_of_family_pair_that_semi_global_matching_gets_wrong_is_not_published_as_reliable():

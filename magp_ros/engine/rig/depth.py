@@ -123,14 +123,13 @@ def stereo_pairs(images, K, T, views, cache):
             if got is None or not np.isfinite(got[0]).any():
                 continue
             da, db = got
-            if not agrees_with_features(da, uv, z):
+            ratio = feature_ratios(da, uv, z)
+            if not agrees_with_features(ratio):
                 continue                # the views take the feature path of the other views
             # sub-pixel disparities are biased by a scene-dependent 0.3-0.8 %; the triangulated
             # features (sub-pixel keypoints, photometrically checked) are not, and set the scale
-            r, c = _pixels(uv, shapes[0])
-            at = np.isfinite(da[r, c])
-            if at.sum() >= t.stereo_scale_samples:
-                k = np.float32(np.median(z[at] / da[r[at], c[at]]))
+            if len(ratio) >= t.stereo_scale_samples:
+                k = np.float32(np.median(ratio))
                 da *= k
                 db *= k
             ta = tri.transfer_depth(db, K[b], T[b], K[a], T[a], shapes[0])
@@ -142,19 +141,24 @@ def stereo_pairs(images, K, T, views, cache):
     return out
 
 
-def agrees_with_features(depth, uv, z):
-    """Whether a stereo view's matched depth (H,W), NaN where unmatched, agrees with its
-    verified features (pixels uv (M,2), depth z (M,)): at least TUNING.tri_min_points of them
-    on matched pixels, more than half of those within a depth ratio of TUNING.tri_neighbour_tol.
-    Rows matched at a wrong disparity mostly agree with the partner view's matching too (the
-    same ambiguity misleads both passes), so only the features, which passed the ratio test
-    and the photometric check, can tell."""
+def feature_ratios(depth, uv, z):
+    """Feature depth over matched depth (N,) at the features (pixels uv (M,2), depth z (M,))
+    that fall on matched pixels of `depth` (H,W), NaN where unmatched."""
     r, c = _pixels(uv, depth.shape)
     at = np.isfinite(depth[r, c])
-    if at.sum() < TUNING.tri_min_points:
+    return z[at] / depth[r[at], c[at]]
+
+
+def agrees_with_features(ratio):
+    """Whether a stereo view's matching agrees with its verified features, given their
+    `feature_ratios`: at least TUNING.tri_min_points of them on matched pixels, more than half
+    of those within a depth ratio of TUNING.tri_neighbour_tol. Rows matched at a wrong
+    disparity mostly agree with the partner view's matching too (the same ambiguity misleads
+    both passes), so only the features, which passed the ratio test and the photometric
+    check, can tell."""
+    if len(ratio) < TUNING.tri_min_points:
         return False
-    off = np.abs(np.log(z[at] / depth[r[at], c[at]]))
-    return bool(np.median(off) < np.log(TUNING.tri_neighbour_tol))
+    return bool(np.median(np.abs(np.log(ratio))) < np.log(TUNING.tri_neighbour_tol))
 
 
 def _range_samples(images, K, T, a, b):
