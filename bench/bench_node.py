@@ -82,11 +82,19 @@ def scene(width, height, rig='rgbd', seed=None):
     if want is None:
         return sample_views(seed=1, n_views=views, width=width, height=height, kind='tabletop')
     for seed in range(1, 200):
-        if sample_views(seed, views, 16, 12, 'tabletop')['rig'] == want:
+        if draws_rig(seed, rig, 'tabletop'):
             s = sample_views(seed, views, width, height, 'tabletop')
             assert s['rig'] == want, (seed, s['rig'])
             return s
     raise RuntimeError(f'no tabletop seed below 200 draws a {want} rig')
+
+
+def draws_rig(seed, rig, kind=None):
+    """Whether `seed`'s synthetic scene (of `kind`, None: drawn) draws the rig's cameras: a
+    16x12 render, since the draw does not depend on the image size."""
+    from magp_ros.training.synth import sample_views
+    views, want, _ = RIGS[rig]
+    return sample_views(seed, views, 16, 12, kind)['rig'] == want
 
 
 def cameras(rig):

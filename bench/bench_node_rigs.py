@@ -87,7 +87,7 @@ def call_spread(rig, size, n):
     from magp_ros.training import seeds
     from magp_ros.training.synth import sample_views
 
-    views, want, _ = bn.RIGS[rig]
+    views = bn.RIGS[rig][0]
     w, h = size
     rec = Reconstructor(num_threads=default_threads())
 
@@ -106,7 +106,7 @@ def call_spread(rig, size, n):
     while len(got) < n and i < 50 * n:
         seed = seeds.TEST.seed(i)
         i += 1
-        if sample_views(seed, views, 16, 12)['rig'] == want:
+        if bn.draws_rig(seed, rig):
             got.append((seed, call_ms(sample_views(seed, views, w, h))))
     return held, got
 
